@@ -193,6 +193,10 @@ struct Lateral {
     edge: f32,
     /// Jerk bound, m/s^3.
     jerk: f32,
+    /// The jerk the viability's lateral stop is computed with, m/s^3: the bound times
+    /// `safety.viability_jerk_fraction` (C18). The rest of the bound is the reserve that
+    /// takes back what the process noise adds to d'' every step.
+    stop_jerk: f32,
     /// Lateral acceleration limit, m/s^2.
     accel: f32,
     dt: f32,
@@ -203,16 +207,18 @@ impl Lateral {
         Self {
             edge: config.road.half_width() - config.safety.road_margin_m,
             jerk: derived.bounds.jerk_d,
+            stop_jerk: derived.bounds.jerk_d * config.safety.viability_jerk_fraction,
             accel: derived.limits.a_lat,
             dt: derived.horizon.dt,
         }
     }
 
-    /// The jerk of the fastest lateral stop from `(v, a)`: decelerate at the limit, and
-    /// release the acceleration in time for the speed to reach 0 with it.
-    fn stop_jerk(&self, v: f32, a: f32) -> f32 {
+    /// The jerk of the fastest lateral stop from `(v, a)` at jerk bound `jerk`:
+    /// decelerate at the limit, and release the acceleration in time for the speed to
+    /// reach 0 with it.
+    fn stop_jerk(&self, v: f32, a: f32, jerk: f32) -> f32 {
         // The speed still gained while the acceleration is ramped to 0 at the jerk bound.
-        let coast = v + a * a.abs() / (2.0 * self.jerk);
+        let coast = v + a * a.abs() / (2.0 * jerk);
         let target = if coast > 1e-3 {
             -self.accel
         } else if coast < -1e-3 {
@@ -220,10 +226,11 @@ impl Lateral {
         } else {
             0.0
         };
-        ((target - a) / self.dt).clamp(-self.jerk, self.jerk)
+        ((target - a) / self.dt).clamp(-jerk, jerk)
     }
 
-    /// The extreme lateral positions of the fastest lateral stop from `x`.
+    /// The extreme lateral positions of the lateral stop from `x` at the viability's jerk
+    /// (`stop_jerk`).
     fn excursion(&self, x: &State) -> (f32, f32) {
         let (mut d, mut v, mut a) = (x[D], x[VD], x[AD]);
         let (mut lo, mut hi) = (d, d);
@@ -233,7 +240,7 @@ impl Lateral {
             if v.abs() < 1e-3 && a.abs() < 1e-3 {
                 break;
             }
-            let j = self.stop_jerk(v, a);
+            let j = self.stop_jerk(v, a, self.stop_jerk);
             d += dt * v + h * a + c * j;
             v += dt * a + h * j;
             a += dt * j;
@@ -285,7 +292,7 @@ impl Lateral {
         let lo = self.bound(|j| ok(j).1, false);
         match (lo, hi) {
             (Some(lo), Some(hi)) if lo <= hi => wanted.clamp(lo, hi),
-            _ => self.stop_jerk(x[VD], x[AD]),
+            _ => self.stop_jerk(x[VD], x[AD], self.jerk),
         }
     }
 

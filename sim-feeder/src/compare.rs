@@ -86,6 +86,22 @@ pub struct Row {
     pub seeds: Vec<u64>,
     /// Fraction of runs in which the host touched another vehicle (`collided`).
     pub collision_rate: f64,
+    /// Fraction of runs with a contact the host caused (`collisions_at_fault` > 0).
+    pub collision_rate_at_fault: f64,
+    /// Fraction of runs in which the host's body reached beyond a road edge
+    /// (`time_off_road_s` > 0).
+    pub off_road_rate: f64,
+    /// Safety overrides over all received trajectories of all runs (null if none).
+    pub override_rate: Option<f64>,
+    /// Mean over runs of `time_below_rss_s`, s.
+    pub time_below_rss_s: f64,
+    /// 5th percentile over runs of `min_steady_headway_s`, s.
+    pub steady_headway_p5_s: Option<f64>,
+    /// Mean over runs of `lane_changes_per_km`.
+    pub lane_changes_per_km: f64,
+    /// Mean over runs of the reversals not forced by a safety override
+    /// (`lane_change_reversals - lane_change_reversals_forced`).
+    pub unforced_reversals: f64,
     /// 5th percentile over runs of `min_safety_distance_m` (C17), m; runs that never had
     /// a vehicle in conflict are left out.
     pub min_safety_distance_p5_m: Option<f64>,
@@ -156,7 +172,7 @@ pub fn resolve_scenario(arg: &str, cwd: &Path) -> Result<PathBuf> {
     if arg.contains('/') || arg.ends_with(".toml") {
         let p = PathBuf::from(arg);
         if !p.is_file() {
-            bail!("--scenarios: scenario file {arg} does not exist");
+            bail!("scenario file {arg} does not exist");
         }
         return Ok(p);
     }
@@ -178,12 +194,12 @@ pub fn resolve_scenario(arg: &str, cwd: &Path) -> Result<PathBuf> {
     }
     if known.is_empty() {
         bail!(
-            "--scenarios: unknown scenario {arg:?}: no configs/scenarios/ in {} or its parents (give a path to a TOML file)",
+            "unknown scenario {arg:?}: no configs/scenarios/ in {} or its parents (give a path to a TOML file)",
             cwd.display()
         );
     }
     bail!(
-        "--scenarios: unknown scenario {arg:?} (known: {}; or give a path to a TOML file)",
+        "unknown scenario {arg:?} (known: {}; or give a path to a TOML file)",
         known.into_iter().collect::<Vec<_>>().join(", ")
     )
 }
@@ -224,7 +240,7 @@ impl CompareArgs {
         let cwd = std::env::current_dir().context("cannot read the current directory")?;
         let scenarios = parse_list(&self.scenarios, "--scenarios")?
             .iter()
-            .map(|s| resolve_scenario(s, &cwd))
+            .map(|s| resolve_scenario(s, &cwd).context("--scenarios"))
             .collect::<Result<Vec<_>>>()?;
         let planners = parse_planners(&self.planners)?;
         let seeds: Vec<u64> = batch::parse_seeds(&self.seeds)?.collect();
@@ -444,6 +460,31 @@ pub fn row(scenario: &str, planner: &str, runs: &[(Summary, Vec<f64>)]) -> Row {
         runs: runs.len(),
         seeds,
         collision_rate: rate(runs, |s| s.collided),
+        collision_rate_at_fault: rate(runs, |s| s.collisions_at_fault > 0),
+        off_road_rate: rate(runs, |s| s.time_off_road_s > 0.0),
+        override_rate: {
+            let plans: u64 = runs
+                .iter()
+                .map(|(s, _)| {
+                    let c = &s.planner_status_counts;
+                    c.converged + c.iteration_cap + c.fallback + c.safety_override + c.budget_stop
+                })
+                .sum();
+            let overrides: u64 = runs.iter().map(|(s, _)| s.safety_overrides).sum();
+            (plans > 0).then(|| overrides as f64 / plans as f64)
+        },
+        time_below_rss_s: mean(runs.iter().map(|(s, _)| s.time_below_rss_s)),
+        steady_headway_p5_s: pct(
+            runs.iter()
+                .filter_map(|(s, _)| s.min_steady_headway_s)
+                .collect(),
+            5.0,
+        ),
+        lane_changes_per_km: mean(runs.iter().map(|(s, _)| s.lane_changes_per_km)),
+        unforced_reversals: mean(
+            runs.iter()
+                .map(|(s, _)| (s.lane_change_reversals - s.lane_change_reversals_forced) as f64),
+        ),
         min_safety_distance_p5_m: pct(
             runs.iter()
                 .filter_map(|(s, _)| s.min_safety_distance_m)
@@ -498,10 +539,52 @@ enum Better {
     Higher,
 }
 
-const COLUMNS: [Column; 11] = [
+const COLUMNS: [Column; 18] = [
     Column {
         key: "collision_rate",
         value: |r| Some(r.collision_rate),
+        decimals: 3,
+        better: Some(Better::Lower),
+    },
+    Column {
+        key: "at_fault_rate",
+        value: |r| Some(r.collision_rate_at_fault),
+        decimals: 3,
+        better: Some(Better::Lower),
+    },
+    Column {
+        key: "off_road_rate",
+        value: |r| Some(r.off_road_rate),
+        decimals: 3,
+        better: Some(Better::Lower),
+    },
+    Column {
+        key: "override_rate",
+        value: |r| r.override_rate,
+        decimals: 3,
+        better: None,
+    },
+    Column {
+        key: "time_below_rss_s",
+        value: |r| Some(r.time_below_rss_s),
+        decimals: 2,
+        better: Some(Better::Lower),
+    },
+    Column {
+        key: "steady_headway_p5_s",
+        value: |r| r.steady_headway_p5_s,
+        decimals: 2,
+        better: Some(Better::Higher),
+    },
+    Column {
+        key: "lane_changes_per_km",
+        value: |r| Some(r.lane_changes_per_km),
+        decimals: 2,
+        better: None,
+    },
+    Column {
+        key: "unforced_reversals",
+        value: |r| Some(r.unforced_reversals),
         decimals: 3,
         better: Some(Better::Lower),
     },
@@ -636,6 +719,13 @@ is undefined are left out of its statistic; n/a = undefined in every run):
 | column | statistic |
 | --- | --- |
 | `collision_rate` | fraction of runs in which the host's box touched another vehicle's |
+| `at_fault_rate` | fraction of runs with a contact the host caused: its front into a vehicle that had kept the host's lane for 3 s, a side contact in which it moved toward the other at least as fast as the other toward it, struck from behind within 3 s of its own lane change, or its front into a vehicle that cut in while the host braked at less than 4 m/s^2 (`summary.json` `collision_kinds`) |
+| `off_road_rate` | fraction of runs in which the host's body, at its heading, reached beyond a road edge |
+| `override_rate` | safety overrides (the plan replaced by the C19 fail-safe) over all trajectories received in the row's runs |
+| `time_below_rss_s` | mean over runs of the time closer to the leader in line than RSS's safe distance (response 0.5 s at up to 1.5 m/s^2, then braking at 6 m/s^2; the leader braking at up to 8 m/s^2), cut-ins (the leader in another lane within 3 s) left out, s |
+| `steady_headway_p5_s` | 5th percentile over runs of the run's minimum time headway in steady following (speeds within 1 m/s, abs(s'') < 0.5 m/s^2, no lane change of either within 3 s), s |
+| `lane_changes_per_km` | mean over runs of the host's lane changes per km driven |
+| `unforced_reversals` | mean over runs of the lane changes back to the lane left less than 10 s before, without a safety override in between |
 | `min_safety_distance_p5_m` | 5th percentile over runs of the run's minimum C17 safety distance (centre distance to the nearest vehicle with lateral centre separation < 2.8 m), m; runs never in conflict left out |
 | `min_footprint_clearance_p5_m` | 5th percentile over runs of the run's minimum distance between the host's box and any other, m |
 | `time_in_warning_s` | mean over runs of the time with a safety distance in [8, 15) m, s |
@@ -792,9 +882,16 @@ mod tests {
             &[(summary(0, true, Some(12.0), None), vec![2.0])],
         );
         let md = markdown(&[a, b], "sim-feeder compare");
-        assert!(md.contains("| s | iupf | 1 | **0.000** | 9.00 |"), "{md}");
+        // collision_rate, at_fault_rate, off_road_rate, override_rate (no plans: n/a),
+        // time_below_rss_s, steady_headway_p5_s, lane_changes_per_km, unforced_reversals,
+        // then the safety distance.
+        let lead = "**0.000** | **0.000** | n/a | **0.00** | n/a | 0.00 | **0.000** |";
         assert!(
-            md.contains("| s | lattice | 1 | 1.000 | **12.00** |"),
+            md.contains(&format!("| s | iupf | 1 | **0.000** | {lead} 9.00 |")),
+            "{md}"
+        );
+        assert!(
+            md.contains(&format!("| s | lattice | 1 | 1.000 | {lead} **12.00** |")),
             "{md}"
         );
     }

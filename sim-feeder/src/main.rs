@@ -29,7 +29,7 @@ struct Cli {
 enum Command {
     /// Runs a scenario once and records it.
     Run {
-        /// Scenario file (TOML).
+        /// Scenario: a TOML file, or a name from configs/scenarios/ (e.g. lane_change).
         scenario: PathBuf,
         /// Call the planner core directly, no IPC: what `run` always does (accepted for
         /// scripts that pass it; runs against planner-host are `hil`).
@@ -46,7 +46,7 @@ enum Command {
     },
     /// Runs a scenario against planner-host over iceoryx2 (spawned, or on --prefix).
     Hil {
-        /// Scenario file (TOML).
+        /// Scenario: a TOML file, or a name from configs/scenarios/ (e.g. lane_change).
         scenario: PathBuf,
         #[command(flatten)]
         hil: HilArgs,
@@ -56,7 +56,7 @@ enum Command {
     /// One plan from a scenario's first sensor sample (its own seed, or --seed), printed
     /// as the core's JSON report (--json) or one line.
     PlanOnce {
-        /// Scenario file (TOML).
+        /// Scenario: a TOML file, or a name from configs/scenarios/ (e.g. lane_change).
         scenario: PathBuf,
         /// Print the plan's report as one JSON object.
         #[arg(long)]
@@ -81,7 +81,7 @@ enum Command {
     },
     /// Monte Carlo over seeds: DIR/seed-<n>/summary.json and DIR/aggregate.json.
     Batch {
-        /// Scenario file (TOML).
+        /// Scenario: a TOML file, or a name from configs/scenarios/ (e.g. lane_change).
         scenario: PathBuf,
         /// Seeds A..B (half-open).
         #[arg(long)]
@@ -177,7 +177,13 @@ struct Prepared {
     files: Vec<(String, String)>,
 }
 
-fn prepare(scenario_path: &Path, c: &Common) -> Result<Prepared> {
+fn prepare(scenario_arg: &Path, c: &Common) -> Result<Prepared> {
+    // A name (`lane_change`) or a path, as `compare --scenarios` takes them.
+    let cwd = std::env::current_dir().context("the current directory")?;
+    let scenario_path =
+        sim_feeder::compare::resolve_scenario(&scenario_arg.to_string_lossy(), &cwd)
+            .context("SCENARIO")?;
+    let scenario_path = scenario_path.as_path();
     let mut scenario = Scenario::load(scenario_path)?;
     if let Some(n) = c.vehicles {
         scenario.set_random_vehicles(n)?;
@@ -279,6 +285,43 @@ fn print_summary(s: &Summary, out: &Path) {
         "  ran {:.1} s ({} states), ended by {}",
         s.duration_s, s.steps, s.terminated_by
     );
+    // The safety-relevant events first, in words a reader cannot miss.
+    let mut events = Vec::new();
+    if s.collisions > 0 {
+        events.push(format!(
+            "{} collision(s), {} caused by the host",
+            s.collisions, s.collisions_at_fault
+        ));
+    }
+    if s.time_off_road_s > 0.0 {
+        events.push(format!(
+            "the body beyond a road edge for {:.1} s",
+            s.time_off_road_s
+        ));
+    }
+    if s.time_below_rss_s > 0.0 {
+        events.push(format!(
+            "{:.1} s closer to the leader than RSS's safe distance",
+            s.time_below_rss_s
+        ));
+    }
+    if s.safety_overrides > 0 {
+        events.push(format!(
+            "{} plan(s) replaced by the fail-safe",
+            s.safety_overrides
+        ));
+    }
+    if s.fallbacks > 0 || s.host_stop_incidents > 0 {
+        events.push(format!(
+            "{} fallback(s), {} stop(s) in lane without a plan",
+            s.fallbacks, s.host_stop_incidents
+        ));
+    }
+    if events.is_empty() {
+        println!("  safety: no collision, always on the road, no override, no fallback");
+    } else {
+        println!("  SAFETY: {}", events.join("; "));
+    }
     println!(
         "  collisions {}   safety distance min {}   centre distance min {}",
         s.collisions,
@@ -309,8 +352,21 @@ fn print_summary(s: &Summary, out: &Path) {
     );
     let c = &s.planner_status_counts;
     println!(
-        "  plans: {} converged, {} iteration cap, {} fallback; {} rejected inputs; host stopped in lane {} time(s)",
-        c.converged, c.iteration_cap, c.fallback, s.rejected_inputs, s.host_stop_incidents
+        "  plans: {} converged, {} iteration cap, {} budget stop, {} safety override, {} fallback; {} rejected inputs; host stopped in lane {} time(s)",
+        c.converged,
+        c.iteration_cap,
+        c.budget_stop,
+        c.safety_override,
+        c.fallback,
+        s.rejected_inputs,
+        s.host_stop_incidents
+    );
+    println!(
+        "  lane changes per km {:.2}, reversals within 10 s {} ({} forced by the check); steady headway min {}",
+        s.lane_changes_per_km,
+        s.lane_change_reversals,
+        s.lane_change_reversals_forced,
+        opt(s.min_steady_headway_s, "s")
     );
     println!(
         "  compute ms p50 {} p99 {} max {}",

@@ -8,6 +8,7 @@
 //! | key | definition |
 //! | --- | --- |
 //! | `collisions` | contact episodes involving the host: per other vehicle, maximal runs of steps in which the boxes overlap |
+//! | `collisions_at_fault`, `collisions_not_at_fault`, `collision_kinds` | the episodes split by who caused them ([`CollisionKind`], judged at the first step of contact) |
 //! | `min_safety_distance_m` | C17: min over steps of the centre distance to the nearest vehicle *in conflict* (lateral centre separation < car width + 1 m); null if none ever was |
 //! | `min_center_distance_m` | min centre distance to any vehicle |
 //! | `min_footprint_clearance_m` | min distance between the host's box and any other (0 in contact) |
@@ -18,6 +19,11 @@
 //! | `time_in_critical_s` | time whose safety distance is below 8 m |
 //! | `time_off_road_s` | time the host's body reached beyond a road edge |
 //! | `lane_changes` | changes of the lane whose centre band (+-1.875 m) holds the host's centre |
+//! | `lane_changes_per_km` | `lane_changes` per km the host drove (its s at the end minus at the start) |
+//! | `lane_change_reversals` | lane changes back to the lane left less than 10 s before ([`REVERSAL_S`]); `lane_change_reversals_forced` counts those with a safety override between the two changes |
+//! | `time_below_rss_s` | time with the leader in line (the nearest vehicle ahead with lateral centre separation < car width) closer, bumper to bumper, than the RSS safe distance ([`rss_safe_gap`], [`RSS`]), outside cut-ins (the leader in another lane [`CUT_IN_S`] before) |
+//! | `min_rss_margin_m` | min over the same steps of bumper gap minus RSS safe distance (negative: closer than RSS allows); null if never a leader in line |
+//! | `min_steady_headway_s` | min time headway to the leader in line in steady following: outside cut-ins, the host in its lane for [`CUT_IN_S`], speeds within 1 m/s, abs(s'') of the host < 0.5 m/s^2; null if never |
 //! | `final_lane` | that lane at the end: `right`, `center`, `left` |
 //! | `lane_change_time_s` | from the onset of the lateral motion that carried the host into another lane (the last time before the crossing that abs(d') rose above 0.1 m/s) to its first time within 0.2 m of the new lane's centre; null if none |
 //! | `mean_speed_mps` | mean host speed over the recorded states |
@@ -28,12 +34,14 @@
 //! | `prediction_fde_m` | the same at the horizon's last step, for plans whose horizon ends within the run |
 //! | `late_trajectories` | steps whose answer did not arrive in time (realtime mode) |
 //! | `fallbacks` | received trajectories with status fallback |
+//! | `safety_overrides` | received trajectories with status `safety_override` (the planner's plan replaced by the C19 fail-safe) |
+//! | `override_rate` | `safety_overrides` / received trajectories (null if none) |
 //! | `planner_status_counts` | received trajectories per status |
 //! | `compute_ms` | p50, p99, p99.9 and max of the planning calls' wall-clock time |
 
 use std::collections::BTreeMap;
 
-use planner_core::dynamics::{AD, D, S, State, VD, VS};
+use planner_core::dynamics::{AD, AS, D, S, State, VD, VS};
 use planner_core::wire::{StatusCode, Trajectory};
 use serde::Serialize;
 
@@ -62,6 +70,123 @@ pub const CONFLICT_MARGIN_M: f32 = 1.0;
 pub const CRITICAL_M: f32 = 8.0;
 /// Upper end of the warning zone, m.
 pub const WARNING_M: f32 = 15.0;
+/// A lane change back to the lane left within this time is a reversal, s.
+pub const REVERSAL_S: f64 = 10.0;
+/// A vehicle that was in another lane this long before is cutting in (and a host that
+/// was is cutting in itself), s.
+pub const CUT_IN_S: f64 = 3.0;
+
+/// The parameters of the RSS longitudinal safe distance (Shalev-Shwartz et al. 2017,
+/// definition 1) used by the metrics, the host as the rear car. They are the defaults of
+/// the planner's safety layer (`planner_core::config::SafetyConfig`), fixed here so that
+/// the metric does not move with a planner's configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RssParams {
+    /// Response time of the rear car, s (`safety.other_response_s`).
+    pub response_s: f64,
+    /// Its acceleration during the response time, m/s^2 (`safety.other_max_accel`).
+    pub max_accel: f64,
+    /// Its braking after the response time, m/s^2 (`safety.emergency_decel`).
+    pub min_brake: f64,
+    /// The front car's hardest braking, m/s^2 (`safety.other_max_decel`).
+    pub max_brake: f64,
+}
+
+/// See [`RssParams`].
+pub const RSS: RssParams = RssParams {
+    response_s: 0.5,
+    max_accel: 1.5,
+    min_brake: 6.0,
+    max_brake: 8.0,
+};
+
+/// RSS's safe longitudinal distance (bumper to bumper) of a rear car at `v_rear` behind
+/// a front car at `v_front`, m: `[v_r rho + a rho^2 / 2 + (v_r + rho a)^2 / (2 b_min) -
+/// v_f^2 / (2 b_max)]_+`. At 22 m/s behind 22 m/s: 24.1 m (1.1 s).
+pub fn rss_safe_gap(v_rear: f64, v_front: f64, p: &RssParams) -> f64 {
+    let (vr, vf, rho) = (v_rear.max(0.0), v_front.max(0.0), p.response_s);
+    let v_after = vr + rho * p.max_accel;
+    (vr * rho + 0.5 * p.max_accel * rho * rho + v_after * v_after / (2.0 * p.min_brake)
+        - vf * vf / (2.0 * p.max_brake))
+        .max(0.0)
+}
+
+/// Who caused a contact, judged at its first step from the two cars' relative position,
+/// lateral motion and lane history. A contact is longitudinal when the centres are
+/// further apart along the road than across it, each measured in car lengths and widths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionKind {
+    /// At fault: the host's front into a vehicle ahead that had been in its lane for
+    /// [`CUT_IN_S`] (a rear-end by the host).
+    HostFront,
+    /// At fault: a side contact in which the host moved toward the other at least as fast
+    /// as the other toward it (the host changing lanes into it or drifting).
+    HostSide,
+    /// At fault: struck from behind within [`CUT_IN_S`] of the host's own lane change (the
+    /// host cut in).
+    HostCutIn,
+    /// At fault: the host's front into a vehicle that cut in, without the host braking at
+    /// RSS's proper response (at least [`PROPER_RESPONSE_DECEL`]) at the contact.
+    CutInNoResponse,
+    /// Not at fault: struck from behind while keeping its lane.
+    StruckRear,
+    /// Not at fault: struck from the side by a vehicle moving toward the host faster than
+    /// the host toward it.
+    StruckSide,
+    /// Not at fault: the host's front into a vehicle that cut in (in another lane
+    /// [`CUT_IN_S`] before) while the host brakes at RSS's proper response.
+    CutInByOther,
+}
+
+/// The host's braking that counts as the proper response to a cut-in, m/s^2 (RSS's
+/// a_min,brake of the host, 2/3 of its emergency deceleration: the jerk bound takes time
+/// to reach the full value).
+pub const PROPER_RESPONSE_DECEL: f32 = 4.0;
+
+impl CollisionKind {
+    /// Whether the host is to blame.
+    pub fn host_at_fault(self) -> bool {
+        matches!(
+            self,
+            Self::HostFront | Self::HostSide | Self::HostCutIn | Self::CutInNoResponse
+        )
+    }
+}
+
+/// Contacts per [`CollisionKind`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct CollisionKinds {
+    /// See [`CollisionKind::HostFront`].
+    pub host_front: u64,
+    /// See [`CollisionKind::HostSide`].
+    pub host_side: u64,
+    /// See [`CollisionKind::HostCutIn`].
+    pub host_cut_in: u64,
+    /// See [`CollisionKind::CutInNoResponse`].
+    pub cut_in_no_response: u64,
+    /// See [`CollisionKind::StruckRear`].
+    pub struck_rear: u64,
+    /// See [`CollisionKind::StruckSide`].
+    pub struck_side: u64,
+    /// See [`CollisionKind::CutInByOther`].
+    pub cut_in_by_other: u64,
+}
+
+impl CollisionKinds {
+    fn count(&mut self, k: CollisionKind) {
+        let c = match k {
+            CollisionKind::HostFront => &mut self.host_front,
+            CollisionKind::HostSide => &mut self.host_side,
+            CollisionKind::HostCutIn => &mut self.host_cut_in,
+            CollisionKind::CutInNoResponse => &mut self.cut_in_no_response,
+            CollisionKind::StruckRear => &mut self.struck_rear,
+            CollisionKind::StruckSide => &mut self.struck_side,
+            CollisionKind::CutInByOther => &mut self.cut_in_by_other,
+        };
+        *c += 1;
+    }
+}
 
 type P = [f64; 2];
 
@@ -224,6 +349,10 @@ pub struct StatusCounts {
     pub iteration_cap: u64,
     /// Fallback.
     pub fallback: u64,
+    /// Safety override (C19).
+    pub safety_override: u64,
+    /// Stopped by the caller's budget.
+    pub budget_stop: u64,
 }
 
 /// `summary.json`.
@@ -251,6 +380,12 @@ pub struct Summary {
     pub traffic_collisions: u64,
     /// Whether the host had any contact.
     pub collided: bool,
+    /// Contact episodes the host caused ([`CollisionKind::host_at_fault`]).
+    pub collisions_at_fault: u64,
+    /// Contact episodes the host did not cause.
+    pub collisions_not_at_fault: u64,
+    /// Contact episodes per kind.
+    pub collision_kinds: CollisionKinds,
     /// C17 safety distance, m.
     pub min_safety_distance_m: Option<f64>,
     /// The safety distance never went below 8 m (true when nothing was ever in conflict).
@@ -273,6 +408,18 @@ pub struct Summary {
     pub time_off_road_s: f64,
     /// Lane changes of the host.
     pub lane_changes: u64,
+    /// Lane changes per km driven.
+    pub lane_changes_per_km: f64,
+    /// Lane changes back within [`REVERSAL_S`].
+    pub lane_change_reversals: u64,
+    /// Those with a safety override between the two changes.
+    pub lane_change_reversals_forced: u64,
+    /// Time closer to the leader than RSS's safe distance, outside cut-ins, s.
+    pub time_below_rss_s: f64,
+    /// Min of bumper gap minus RSS safe distance to the leader, outside cut-ins, m.
+    pub min_rss_margin_m: Option<f64>,
+    /// Min time headway in steady following, s.
+    pub min_steady_headway_s: Option<f64>,
     /// Host's lane at the start.
     pub initial_lane: String,
     /// Host's lane at the end.
@@ -303,6 +450,10 @@ pub struct Summary {
     pub late_trajectories: u64,
     /// Received fallbacks.
     pub fallbacks: u64,
+    /// Received safety overrides.
+    pub safety_overrides: u64,
+    /// Safety overrides per received trajectory.
+    pub override_rate: Option<f64>,
     /// Received plans per status.
     pub planner_status_counts: StatusCounts,
     /// Rejected input samples.
@@ -333,6 +484,11 @@ pub struct Metrics {
     steps: u64,
     contact: BTreeMap<(u32, u32), bool>,
     collisions: u64,
+    kinds: CollisionKinds,
+    rss_s: f64,
+    rss_margin: Option<f64>,
+    steady_headway: Option<f64>,
+    override_steps: Vec<usize>,
     traffic_collisions: u64,
     safety: StepSafety,
     ever_conflict: bool,
@@ -345,7 +501,7 @@ pub struct Metrics {
     jerk_max: [f64; 2],
     jerk_n: u64,
     lat_acc_max: f64,
-    truth: BTreeMap<u32, Vec<Option<[f32; 2]>>>,
+    truth: BTreeMap<u32, Vec<Option<State>>>,
     predictions: Vec<Prediction>,
     late: u64,
     status: StatusCounts,
@@ -372,6 +528,11 @@ impl Metrics {
             steps: 0,
             contact: BTreeMap::new(),
             collisions: 0,
+            kinds: CollisionKinds::default(),
+            rss_s: 0.0,
+            rss_margin: None,
+            steady_headway: None,
+            override_steps: Vec::new(),
             traffic_collisions: 0,
             safety: StepSafety::default(),
             ever_conflict: false,
@@ -442,7 +603,10 @@ impl Metrics {
                 if now && !before {
                     if a == self.host_id || b == self.host_id {
                         self.collisions += 1;
-                        new_contacts.push((self.host_id, if a == self.host_id { b } else { a }));
+                        let (other, xo) = if a == self.host_id { (b, xb) } else { (a, xa) };
+                        let kind = self.classify(step, &h, other, &xo);
+                        self.kinds.count(kind);
+                        new_contacts.push((self.host_id, other));
                     } else {
                         self.traffic_collisions += 1;
                         new_contacts.push(key);
@@ -460,9 +624,101 @@ impl Metrics {
         for (id, x) in vehicles {
             let track = self.truth.entry(*id).or_default();
             track.resize(step, None);
-            track.push(Some([x[S], x[D]]));
+            track.push(Some(*x));
         }
+        self.observe_following(step, &h, vehicles);
         new_contacts
+    }
+
+    /// The lane of vehicle `id` `ago` seconds before `step` (its earliest recorded lane if
+    /// the run is younger).
+    fn lane_ago(&self, id: u32, step: usize, ago: f64) -> Option<usize> {
+        let track = self.truth.get(&id)?;
+        let back = (ago / self.dt).round() as usize;
+        let k = step.saturating_sub(back);
+        let x = track[k.min(track.len().saturating_sub(1))..]
+            .iter()
+            .flatten()
+            .next()?;
+        Some(self.lanes.lane_of(x[D]))
+    }
+
+    /// Whether vehicle `id` was in another lane than `lane` at some step of the last
+    /// [`CUT_IN_S`] before `step`.
+    fn entered_lane_recently(&self, id: u32, step: usize, lane: usize) -> bool {
+        let n = (CUT_IN_S / self.dt).round() as usize;
+        (0..=n).any(|k| {
+            self.lane_ago(id, step, k as f64 * self.dt)
+                .is_some_and(|l| l != lane)
+        })
+    }
+
+    /// Who caused the contact of the host `h` with `other` in state `xo` beginning at
+    /// `step` ([`CollisionKind`]). Uses the lane histories up to the previous step.
+    fn classify(&self, step: usize, h: &State, other: u32, xo: &State) -> CollisionKind {
+        let ds = f64::from(xo[S] - h[S]);
+        let dd = f64::from(xo[D] - h[D]);
+        let longitudinal =
+            ds.abs() / f64::from(self.fp.length) >= dd.abs() / f64::from(self.fp.width);
+        let host_lane = self.lanes.lane_of(h[D]);
+        if longitudinal {
+            if ds < 0.0 {
+                if self.entered_lane_recently(self.host_id, step, host_lane) {
+                    CollisionKind::HostCutIn
+                } else {
+                    CollisionKind::StruckRear
+                }
+            } else if self.entered_lane_recently(other, step, host_lane) {
+                if h[AS] <= -PROPER_RESPONSE_DECEL || h[VS] < 0.5 {
+                    CollisionKind::CutInByOther
+                } else {
+                    CollisionKind::CutInNoResponse
+                }
+            } else {
+                CollisionKind::HostFront
+            }
+        } else {
+            let toward = dd.signum();
+            let host_toward = f64::from(h[VD]) * toward;
+            let other_toward = -f64::from(xo[VD]) * toward;
+            if host_toward >= other_toward {
+                CollisionKind::HostSide
+            } else {
+                CollisionKind::StruckSide
+            }
+        }
+    }
+
+    /// The RSS distance and the steady-following headway to the leader in line.
+    fn observe_following(&mut self, step: usize, h: &State, vehicles: &[(u32, State)]) {
+        let width = f64::from(self.fp.width);
+        let leader = vehicles
+            .iter()
+            .filter(|(id, x)| {
+                *id != self.host_id && x[S] > h[S] && f64::from(x[D] - h[D]).abs() < width
+            })
+            .min_by(|a, b| a.1[S].total_cmp(&b.1[S]));
+        let Some(&(id, l)) = leader else {
+            return;
+        };
+        let host_lane = self.lanes.lane_of(h[D]);
+        if self.entered_lane_recently(id, step, host_lane) {
+            return; // a cut-in: RSS gives the cutter the blame, not the follower
+        }
+        let gap = f64::from(l[S] - h[S]) - f64::from(self.fp.length);
+        let (vh, vl) = (f64::from(h[VS]), f64::from(l[VS]));
+        let margin = gap - rss_safe_gap(vh, vl, &RSS);
+        self.rss_margin = min_opt(self.rss_margin, margin);
+        if margin < 0.0 {
+            self.rss_s += self.dt;
+        }
+        let steady = !self.entered_lane_recently(self.host_id, step, host_lane)
+            && (vh - vl).abs() < 1.0
+            && h[AS].abs() < 0.5
+            && vh > 1.0;
+        if steady {
+            self.steady_headway = min_opt(self.steady_headway, gap.max(0.0) / vh);
+        }
     }
 
     /// Whether the host is in contact with anything now.
@@ -493,7 +749,12 @@ impl Metrics {
         match t.status_code() {
             Some(StatusCode::Converged) => self.status.converged += 1,
             Some(StatusCode::IterationCap) => self.status.iteration_cap += 1,
-            _ => self.status.fallback += 1,
+            Some(StatusCode::SafetyOverride) => {
+                self.status.safety_override += 1;
+                self.override_steps.push(step);
+            }
+            Some(StatusCode::BudgetStop) => self.status.budget_stop += 1,
+            Some(StatusCode::Fallback) | None => self.status.fallback += 1,
         }
         if t.status_code() == Some(StatusCode::Fallback) {
             return;
@@ -537,7 +798,7 @@ impl Metrics {
                 let Some(Some(truth)) = track.get(p.step + m) else {
                     continue;
                 };
-                let e = f64::from(xy[0] - truth[0]).hypot(f64::from(xy[1] - truth[1]));
+                let e = f64::from(xy[0] - truth[S]).hypot(f64::from(xy[1] - truth[D]));
                 ade.0 += e;
                 ade.1 += 1;
                 if m == last {
@@ -574,7 +835,40 @@ impl Metrics {
             .iter()
             .map(|x| self.lanes.lane_of(x[D]))
             .collect();
-        let lane_changes = lanes.windows(2).filter(|w| w[0] != w[1]).count() as u64;
+        let changes: Vec<(usize, usize, usize)> = lanes
+            .windows(2)
+            .enumerate()
+            .filter(|(_, w)| w[0] != w[1])
+            .map(|(k, w)| (k + 1, w[0], w[1]))
+            .collect();
+        let lane_changes = changes.len() as u64;
+        let within = (REVERSAL_S / self.dt).round() as usize;
+        let reversals: Vec<(usize, usize)> = changes
+            .windows(2)
+            .filter(|w| w[1].2 == w[0].1 && w[1].0 - w[0].0 < within)
+            .map(|w| (w[0].0, w[1].0))
+            .collect();
+        let forced = reversals
+            .iter()
+            .filter(|(a, b)| self.override_steps.iter().any(|k| (*a..=*b).contains(k)))
+            .count() as u64;
+        let km = match (self.host_track.first(), self.host_track.last()) {
+            (Some(a), Some(b)) => f64::from(b[S] - a[S]).max(0.0) / 1000.0,
+            _ => 0.0,
+        };
+        let plans = self.status.converged
+            + self.status.iteration_cap
+            + self.status.fallback
+            + self.status.safety_override
+            + self.status.budget_stop;
+        let at_fault = [
+            self.kinds.host_front,
+            self.kinds.host_side,
+            self.kinds.host_cut_in,
+            self.kinds.cut_in_no_response,
+        ]
+        .iter()
+        .sum::<u64>();
         let n = self.host_track.len().max(1) as f64;
         let jn = self.jerk_n.max(1) as f64;
         let (ade, fde) = self.prediction_errors();
@@ -587,6 +881,9 @@ impl Metrics {
             collisions: self.collisions,
             traffic_collisions: self.traffic_collisions,
             collided: self.collisions > 0,
+            collisions_at_fault: at_fault,
+            collisions_not_at_fault: self.collisions - at_fault,
+            collision_kinds: self.kinds,
             min_safety_distance_m: self.safety.safety_distance,
             safety_above_critical: self
                 .safety
@@ -601,6 +898,16 @@ impl Metrics {
             time_in_critical_s: self.critical_s,
             time_off_road_s: self.off_road_s,
             lane_changes,
+            lane_changes_per_km: if km > 0.0 {
+                lane_changes as f64 / km
+            } else {
+                0.0
+            },
+            lane_change_reversals: reversals.len() as u64,
+            lane_change_reversals_forced: forced,
+            time_below_rss_s: self.rss_s,
+            min_rss_margin_m: self.rss_margin,
+            min_steady_headway_s: self.steady_headway,
             initial_lane: lane_name(first_lane, self.lanes.lanes),
             final_lane: lane_name(last_lane, self.lanes.lanes),
             changed_lane: first_lane != last_lane,
@@ -616,6 +923,8 @@ impl Metrics {
             prediction_fde_m: fde,
             late_trajectories: self.late,
             fallbacks: self.status.fallback,
+            safety_overrides: self.status.safety_override,
+            override_rate: (plans > 0).then(|| self.status.safety_override as f64 / plans as f64),
             planner_status_counts: self.status,
             rejected_inputs: self.rejected,
             host_stop_steps: self.stop_steps,
@@ -828,6 +1137,107 @@ mod tests {
         assert_eq!(s.prediction_ade_m, Some(0.0));
         assert_eq!(s.prediction_fde_m, Some(0.0));
         assert_eq!(s.planner_status_counts.converged, 1);
+    }
+
+    #[test]
+    fn rss_safe_gap_follows_definition_1() {
+        // 22 m/s behind 22 m/s: 11 + 0.1875 + 22.75^2 / 12 - 22^2 / 16.
+        let g = rss_safe_gap(22.0, 22.0, &RSS);
+        assert!((g - (11.0 + 0.1875 + 22.75f64.powi(2) / 12.0 - 30.25)).abs() < 1e-9);
+        // A much faster front car needs no distance; a stopped front car the whole stop.
+        assert_eq!(rss_safe_gap(10.0, 40.0, &RSS), 0.0);
+        assert!(rss_safe_gap(20.0, 0.0, &RSS) > 20.0f64.powi(2) / 12.0);
+    }
+
+    /// The kind of the one contact of a host track with another track.
+    fn kind(host: Vec<State>, other: Vec<State>) -> CollisionKinds {
+        let s = run(&[(0, host), (1, other)]);
+        assert_eq!(s.collisions, 1, "{s:?}");
+        s.collision_kinds
+    }
+
+    #[test]
+    fn collisions_are_split_by_who_caused_them() {
+        // The host runs into a leader that kept its lane: the host's fault.
+        let k = kind(
+            straight(100.0, 0.0, 25.0, 50),
+            straight(120.0, 0.0, 20.0, 50),
+        );
+        assert_eq!(k.host_front, 1);
+        // A faster car runs into the host from behind in its lane: not the host's.
+        let k = kind(
+            straight(120.0, 0.0, 20.0, 50),
+            straight(100.0, 0.0, 25.0, 50),
+        );
+        assert_eq!(k.struck_rear, 1);
+        // A car beside the host moves over into it while the host keeps its lane.
+        let mut other = straight(100.0, 3.75, 20.0, 40);
+        for (k, x) in other.iter_mut().enumerate() {
+            x[D] = 3.75 - 0.1 * k as f32;
+            x[VD] = -1.0;
+        }
+        let k = kind(straight(100.0, 0.0, 20.0, 40), other.clone());
+        assert_eq!(k.struck_side, 1);
+        // The same with the roles swapped: the host moved into the car.
+        let mut host = other;
+        for x in &mut host {
+            x[D] = -x[D];
+            x[VD] = 1.0;
+        }
+        let k = kind(host, straight(100.0, 0.0, 20.0, 40));
+        assert_eq!(k.host_side, 1);
+    }
+
+    #[test]
+    fn a_cut_in_is_the_cutters_fault_only_if_the_host_brakes() {
+        // A car cuts in from the left lane 16 m ahead (centre to centre), 5 m/s slower,
+        // done in 1.9 s: the contact is with its rear, 2.2 s after the cut-in began.
+        let cutter = |k: usize| {
+            let t = k as f32 * 0.1;
+            let d = (3.75 - 2.0 * t).max(0.0);
+            [
+                116.0 + 15.0 * t,
+                d,
+                15.0,
+                if d > 0.0 { -2.0 } else { 0.0 },
+                0.0,
+                0.0,
+            ]
+        };
+        let other: Vec<State> = (0..30).map(cutter).collect();
+        let coasting = straight(100.0, 0.0, 20.0, 30);
+        let k = kind(coasting.clone(), other.clone());
+        assert_eq!(k.cut_in_no_response, 1, "the host did not brake");
+        let mut braking = coasting;
+        for x in &mut braking {
+            x[AS] = -5.0;
+        }
+        let k = kind(braking, other);
+        assert_eq!(k.cut_in_by_other, 1);
+    }
+
+    #[test]
+    fn following_closer_than_rss_is_timed_and_reversals_counted() {
+        // 10 m behind a leader at the same 22 m/s: RSS wants 24 m, steady headway 0.45 s.
+        let s = run(&[
+            (0, straight(100.0, 0.0, 22.0, 20)),
+            (1, straight(114.8, 0.0, 22.0, 20)),
+        ]);
+        assert!(
+            (s.time_below_rss_s - 2.0).abs() < 1e-9,
+            "{}",
+            s.time_below_rss_s
+        );
+        assert!(s.min_rss_margin_m.unwrap() < -10.0);
+        assert!((s.min_steady_headway_s.unwrap() - 10.0 / 22.0).abs() < 1e-3);
+        // Into the left lane and back after 2 s: one reversal, 2 changes.
+        let mut track = straight(0.0, 0.0, 20.0, 60);
+        for x in &mut track[20..40] {
+            x[D] = 3.75;
+        }
+        let s = run(&[(0, track)]);
+        assert_eq!((s.lane_changes, s.lane_change_reversals), (2, 1));
+        assert!((s.lane_changes_per_km - 2.0 / (59.0 * 2.0 / 1000.0)).abs() < 1e-6);
     }
 
     #[test]

@@ -10,7 +10,7 @@
 
 use std::path::Path;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use planner_core::report::{Extras, lane_name, write_plan_json};
 use planner_core::wire::{FallbackReason, PlannerKind, StatusCode, Trajectory};
 use planner_core::{Planner, PlannerConfig};
@@ -42,7 +42,10 @@ pub fn plan_once(
     source: &str,
     seed: Option<u64>,
 ) -> Result<OnePlan> {
-    let scenario = Scenario::load(path)?;
+    let cwd = std::env::current_dir().context("the current directory")?;
+    let path =
+        crate::compare::resolve_scenario(&path.to_string_lossy(), &cwd).context("SCENARIO")?;
+    let scenario = Scenario::load(&path)?;
     let config = planner_config::resolve(base, &scenario, kind, source)?;
     let seed = seed.unwrap_or(scenario.seed);
     let states = initial_states(&scenario, &config, seed)?;

@@ -52,7 +52,8 @@
 //! d = 0.0                           # m, or lane = "center" (left | center | right | index)
 //! speed = 22.0                      # m/s
 //! accel = 0.0                       # m/s^2
-//! desired_speed = 30.0              # m/s; default: the style's
+//! desired_speed = 30.0              # m/s; default: the style's; 0: the vehicle stands
+//!                                   # (it brakes to a stop at 3 m/s^2 and stays; traffic only)
 //! lane_changes = true               # MOBIL may change this vehicle's lane (traffic only)
 //! script = [                        # scripted actions (traffic only)
 //!   { action = "brake", at_s = 3.0, decel = 6.0, jerk = 8.0, until_s = 6.0 },
@@ -92,6 +93,17 @@ use crate::seeds::{Stream, rng};
 pub const MAX_VEHICLES: usize = planner_core::MAX_VEHICLES;
 /// Highest speed a scenario may give a vehicle, m/s (the planner's default v_max).
 pub const MAX_SPEED: f32 = 40.0;
+/// The desired speed a standing vehicle (`desired_speed = 0` in the file) is given in the
+/// world and on the wire, m/s: the floor the car-following models clamp to
+/// (`planner_core::traffic`), since 0 on the wire means "the style's default".
+pub const STANDING_DESIRED_SPEED: f32 = 0.1;
+/// What a standing vehicle does from t = 0: brake at 3 m/s^2 (jerk 8 m/s^3) to a stop and
+/// hold it to the end.
+const STANDING_BRAKE: Action = Action::Brake {
+    decel: 3.0,
+    jerk: 8.0,
+    until_step: None,
+};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -740,11 +752,21 @@ impl Scenario {
             }
             let desired = v.desired_speed.unwrap_or(0.0);
             if v.desired_speed.is_some()
-                && !(desired.is_finite() && desired > 0.0 && desired <= MAX_SPEED)
+                && !(desired.is_finite() && (0.0..=MAX_SPEED).contains(&desired))
             {
                 return Err(bad(
                     &key("desired_speed"),
-                    format!("must be in (0, {MAX_SPEED}] m/s, got {desired}"),
+                    format!(
+                        "must be in [0, {MAX_SPEED}] m/s (0: the vehicle stands), got {desired}"
+                    ),
+                ));
+            }
+            let stands = v.desired_speed == Some(0.0);
+            if stands && v.host {
+                return Err(bad(
+                    &key("desired_speed"),
+                    "the host's desired speed must be > 0 (0 makes a standing vehicle, traffic only)"
+                        .into(),
                 ));
             }
             if v.host && !v.script.is_empty() {
@@ -827,6 +849,12 @@ impl Scenario {
                 };
                 script.push((to_step(at), action));
             }
+            if stands {
+                // A standing vehicle brakes to a stop from t = 0 and holds it; it is sent
+                // with the smallest desired speed the models use (0 on the wire means the
+                // style's default).
+                script.push((0, STANDING_BRAKE));
+            }
             script.sort_by_key(|(k, _)| *k);
             vehicles.push(VehicleInit {
                 id: v.id,
@@ -835,7 +863,11 @@ impl Scenario {
                 aggressiveness: v.aggressiveness,
                 reaction_time: v.reaction_time,
                 social_awareness: v.social_awareness,
-                desired_speed: desired,
+                desired_speed: if stands {
+                    STANDING_DESIRED_SPEED
+                } else {
+                    desired
+                },
                 state: [v.s, d, v.speed, 0.0, v.accel, 0.0],
                 lane_changes: v.lane_changes,
                 script,
@@ -1271,5 +1303,23 @@ mod tests {
         assert_eq!(lane_name(1, 3), "center");
         assert_eq!(lane_name(2, 3), "left");
         assert_eq!(lane_name(0, 1), "center");
+    }
+
+    #[test]
+    fn desired_speed_zero_makes_a_standing_vehicle_traffic_only() {
+        let base = "duration_s = 5.0\n[[vehicles]]\nid = 0\nhost = true\nstyle = \"cooperative\"\ns = 0.0\nlane = \"center\"\nspeed = 20.0\n";
+        let stand = format!(
+            "{base}[[vehicles]]\nid = 1\nstyle = \"conservative\"\ns = 100.0\nlane = \"center\"\nspeed = 0.0\ndesired_speed = 0.0\n"
+        );
+        let s = parse(&stand).unwrap();
+        let v = &s.vehicles[1];
+        assert_eq!(v.desired_speed, STANDING_DESIRED_SPEED);
+        assert_eq!(v.script, vec![(0, STANDING_BRAKE)]);
+        let host = base.replace("speed = 20.0", "speed = 20.0\ndesired_speed = 0.0");
+        let e = format!("{:#}", parse(&host).unwrap_err());
+        assert!(
+            e.contains("vehicles[0].desired_speed") && e.contains("traffic only"),
+            "{e}"
+        );
     }
 }

@@ -654,6 +654,13 @@ serde_struct! {
         /// sensor error), so that the host stays on the road and not just on the
         /// boundary of what a noise-free plant could hold. Range: [0, 1].
         pub road_margin_m: f32,
+        /// Fraction of the lateral jerk bound the lateral viability of C18 assumes for the
+        /// stop it must keep possible: the rest is the reserve with which the host takes
+        /// back what the process noise of eq. 1 adds to d'' (0.05 m/s^2 per step, half the
+        /// bound's authority per step). 1 is the form before (a stop at the full bound, no
+        /// reserve: the state sits on the boundary and the noise pushes it across).
+        /// Range: [0.3, 1].
+        pub viability_jerk_fraction: f32,
     }
 }
 
@@ -671,6 +678,7 @@ impl Default for SafetyConfig {
             lateral_margin_m: 0.3,
             min_heading_speed: 0.5,
             road_margin_m: 0.3,
+            viability_jerk_fraction: 0.7,
         }
     }
 }
@@ -686,6 +694,12 @@ impl SafetyConfig {
         range!(self.lateral_margin_m, 0, 2, "safety.lateral_margin_m")?;
         range!(self.min_heading_speed, 0, 5, "safety.min_heading_speed")?;
         range!(self.road_margin_m, 0, 1, "safety.road_margin_m")?;
+        range!(
+            self.viability_jerk_fraction,
+            0.3,
+            1,
+            "safety.viability_jerk_fraction"
+        )?;
         in_range(
             self.commit_s,
             0.0,
