@@ -199,6 +199,9 @@ struct Lateral {
     stop_jerk: f32,
     /// Lateral acceleration limit, m/s^2.
     accel: f32,
+    /// What one step's process noise may add to d'', m/s^2
+    /// (`safety.lateral_accel_margin`, C18).
+    accel_margin: f32,
     dt: f32,
 }
 
@@ -209,6 +212,7 @@ impl Lateral {
             jerk: derived.bounds.jerk_d,
             stop_jerk: derived.bounds.jerk_d * config.safety.viability_jerk_fraction,
             accel: derived.limits.a_lat,
+            accel_margin: config.safety.lateral_accel_margin,
             dt: derived.horizon.dt,
         }
     }
@@ -264,24 +268,51 @@ impl Lateral {
     }
 
     /// The lateral jerk for `x` closest to `wanted` that leaves the next state viable. A
-    /// state that is not viable (the host off the road, or too fast toward an edge) may
-    /// not get worse: the next state's violation (of the body's centre line, so that
-    /// turning back toward the road is not counted against it) is at most this one's on
-    /// either side, so the lateral law brings the body back without building up lateral
-    /// speed (the fastest lateral stop itself always qualifies).
+    /// state that is not viable (the host off the road, or too fast toward an edge) must
+    /// do at least as well as the fastest lateral stop at the whole jerk bound: the next
+    /// state's violation (of the body's centre line, so that turning back toward the road
+    /// is not counted against it) is at most what that stop's next state has, and never
+    /// more than this one's, on either side. The lateral law so brings the body back
+    /// without building up lateral speed. "Not worse than now" alone (the form before)
+    /// ratcheted under the process noise: each step's noise that pushed the state out was
+    /// kept as the new allowance, and the body reached 0.4 m beyond the edge after a lane
+    /// change (`lane_change` seed 160).
     fn viable_jerk(&self, x: &State, js: f32, wanted: f32, body: &Body) -> f32 {
         let next = |j: f32| dynamics::step(x, &[js, j], self.dt);
         let (l0, r0) = self.violation(x, body, true);
-        let heading = l0 <= 0.0 && r0 <= 0.0;
-        let (al, ar) = if heading {
+        let viable = l0 <= 0.0 && r0 <= 0.0;
+        // Not viable with the body at its heading but viable by its width alone (the
+        // body turned toward an edge): measured with the heading, or the width-only
+        // measure would let the state drift further out; off the road by the width too:
+        // by the width, so that turning back is not counted against it.
+        let (ln, rn) = self.violation(x, body, false);
+        let heading = viable || (ln <= 0.0 && rn <= 0.0);
+        let (al, ar) = if viable {
             (0.0, 0.0)
         } else {
-            let (l, r) = self.violation(x, body, false);
-            (l.max(0.0) + 1e-4, r.max(0.0) + 1e-4)
+            let (l, r) = if heading { (l0, r0) } else { (ln, rn) };
+            let stop = self.stop_jerk(x[VD], x[AD], self.jerk);
+            let (ls, rs) = self.violation(&next(stop), body, heading);
+            (l.min(ls).max(0.0) + 1e-4, r.min(rs).max(0.0) + 1e-4)
         };
+        // A viable state stays viable if one step's process noise pushes its lateral
+        // acceleration `accel_margin` toward either edge (C18): the check of each side
+        // takes the next state with d'' moved toward that side.
         let ok = |j: f32| {
-            let (l, r) = self.violation(&next(j), body, heading);
-            (l <= al, r <= ar)
+            let n = next(j);
+            if viable && self.accel_margin > 0.0 {
+                let mut up = n;
+                up[AD] += self.accel_margin;
+                let mut down = n;
+                down[AD] -= self.accel_margin;
+                (
+                    self.violation(&up, body, true).0 <= al,
+                    self.violation(&down, body, true).1 <= ar,
+                )
+            } else {
+                let (l, r) = self.violation(&n, body, heading);
+                (l <= al, r <= ar)
+            }
         };
         if ok(wanted) == (true, true) {
             return wanted;

@@ -521,7 +521,12 @@ fn real_main() -> Result<ExitCode> {
             let cmp = sim_feeder::compare::run_compare(&opts).context("compare")?;
             if !args.quiet {
                 print!("{}", sim_feeder::compare::markdown(&cmp.rows, ""));
-                println!("written: {}", args.out.join("compare.json").display());
+                println!(
+                    "written: {} (the rows), {} (this table), {} (every run's summary.json)",
+                    args.out.join("compare.json").display(),
+                    args.out.join("compare.md").display(),
+                    args.out.join("runs/SCENARIO/PLANNER/seed-N").display()
+                );
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -606,6 +611,9 @@ fn run_hil(scenario: &Path, common: &Common, a: &HilArgs) -> Result<ExitCode> {
     };
     let answer_timeout = seconds(a.answer_timeout_s, "--answer-timeout-s")?;
     let connect_timeout = seconds(a.connect_timeout_s, "--connect-timeout-s")?;
+    // A directory this run creates is removed again if no host answers (nothing was run);
+    // one that existed is left as it was found, but for the files written below.
+    let created_out = !a.out.exists();
     let mut rec = Recorder::new(Some(&a.out), RecordLevel::Full)?;
     for (name, content) in &p.files {
         rec.write_file(name, content)?;
@@ -677,9 +685,17 @@ fn run_hil(scenario: &Path, common: &Common, a: &HilArgs) -> Result<ExitCode> {
         Err(e) => {
             let tail = host.as_ref().map(|h| h.log_tail(15)).unwrap_or_default();
             if tail.is_empty() {
+                drop(rec);
+                if created_out && std::fs::remove_dir_all(&a.out).is_ok() {
+                    return Err(e.context(format!("no run: {} removed again", a.out.display())));
+                }
                 return Err(e);
             }
-            return Err(e.context(format!("planner-host's last lines:\n{tail}")));
+            // The host's log stays in the output directory: it says why.
+            return Err(e.context(format!(
+                "planner-host's last lines (all of it in {}):\n{tail}",
+                a.out.join("host.log").display()
+            )));
         }
     };
     let info = link.host_info();

@@ -825,7 +825,7 @@ impl Metrics {
             .find(|&k| f64::from(track[k][VD]).abs() <= 0.1)
             .map_or(0, |k| k + 1);
         let done = (cross..track.len()).find(|&k| (track[k][D] - centre).abs() < 0.2)?;
-        Some((done - onset) as f64 * self.dt)
+        Some(to_us((done - onset) as f64 * self.dt))
     }
 
     /// The summary (identity fields left for the caller).
@@ -894,9 +894,9 @@ impl Metrics {
             min_bumper_gap_m: self.safety.bumper_gap,
             min_time_headway_s: self.safety.time_headway,
             min_ttc_s: self.safety.ttc,
-            time_in_warning_s: self.warning_s,
-            time_in_critical_s: self.critical_s,
-            time_off_road_s: self.off_road_s,
+            time_in_warning_s: to_us(self.warning_s),
+            time_in_critical_s: to_us(self.critical_s),
+            time_off_road_s: to_us(self.off_road_s),
             lane_changes,
             lane_changes_per_km: if km > 0.0 {
                 lane_changes as f64 / km
@@ -905,7 +905,7 @@ impl Metrics {
             },
             lane_change_reversals: reversals.len() as u64,
             lane_change_reversals_forced: forced,
-            time_below_rss_s: self.rss_s,
+            time_below_rss_s: to_us(self.rss_s),
             min_rss_margin_m: self.rss_margin,
             min_steady_headway_s: self.steady_headway,
             initial_lane: lane_name(first_lane, self.lanes.lanes),
@@ -938,6 +938,12 @@ impl Metrics {
             ..Summary::default()
         }
     }
+}
+
+/// A time, s, rounded to the microsecond: sums of 0.1 s steps print as 1.6, not as
+/// 1.6000000000000003.
+fn to_us(t: f64) -> f64 {
+    (t * 1e6).round() / 1e6
 }
 
 /// The `q`-th percentile of sorted values, linear interpolation between closest ranks

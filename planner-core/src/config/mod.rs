@@ -661,6 +661,14 @@ serde_struct! {
         /// reserve: the state sits on the boundary and the noise pushes it across).
         /// Range: [0.3, 1].
         pub viability_jerk_fraction: f32,
+        /// Lateral acceleration one step of the plant's noise may add, m/s^2: a viable
+        /// state must stay viable with its next d'' moved this far toward either edge
+        /// (C18). Near the boundary the lateral stop's peak moves by up to 10 m per
+        /// m/s^2 of d'' (at d'' = 1 m/s^2 and the jerk bound of 1 m/s^3), so one step of
+        /// eq. 1's noise (sigma_w = 0.05 m/s^2) carries a state that rides the boundary
+        /// up to 0.5 m across it. 0.1 is two sigma_w; 0 is the form before.
+        /// Range: [0, 1].
+        pub lateral_accel_margin: f32,
     }
 }
 
@@ -679,6 +687,7 @@ impl Default for SafetyConfig {
             min_heading_speed: 0.5,
             road_margin_m: 0.3,
             viability_jerk_fraction: 0.7,
+            lateral_accel_margin: 0.1,
         }
     }
 }
@@ -699,6 +708,12 @@ impl SafetyConfig {
             0.3,
             1,
             "safety.viability_jerk_fraction"
+        )?;
+        range!(
+            self.lateral_accel_margin,
+            0,
+            1,
+            "safety.lateral_accel_margin"
         )?;
         in_range(
             self.commit_s,
