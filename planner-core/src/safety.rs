@@ -557,13 +557,15 @@ fn occupancies(
 }
 
 /// The first conflict of the host following `t` and then, past its end, the emergency law
-/// in lane `lane_d`, with the possible occupancy of `others`.
+/// in lane `lane_d`, with the possible occupancy of `others`; the host's body grown by
+/// `margin` on every side.
 fn first_conflict(
     t: &Path,
     others: &[Occupancy],
     (config, derived): (&PlannerConfig, &Derived),
     lane_d: f32,
     body: &Body,
+    margin: f32,
 ) -> Option<Conflict> {
     let c = &config.safety;
     let dt = derived.horizon.dt;
@@ -582,6 +584,7 @@ fn first_conflict(
         }
         let time = k as f32 * dt;
         let (hs, hd) = body.half_extents(&x);
+        let (hs, hd) = (hs + margin, hd + margin);
         for o in others {
             let (s_lo, s_hi, d_lo, d_hi) = o.at(time, c, v_max);
             if x[S] + hs > s_lo && x[S] - hs < s_hi && x[D] + hd > d_lo && x[D] - hd < d_hi {
@@ -627,8 +630,9 @@ impl Check<'_> {
     /// The fail-safe of `plan` committed for `commit` steps: those of its inputs on the
     /// road, then the emergency law in the best lane, on the road, checked. The lanes
     /// tried: the nearest to the host at the commit point, then outward (an evasive
-    /// change); the first collision-free one, else the least bad.
-    fn fail_safe(&self, plan: &Path, commit: usize) -> (Candidate, Path) {
+    /// change); the first collision-free one, else the least bad. The host's body is
+    /// grown by `margin` for the check.
+    fn fail_safe(&self, plan: &Path, commit: usize, margin: f32) -> (Candidate, Path) {
         let (config, derived) = (self.config, self.derived);
         let steps = derived.horizon.steps;
         let dt = derived.horizon.dt;
@@ -652,7 +656,14 @@ impl Check<'_> {
                 x = dynamics::step_held(&x, &p.controls[k], dt);
                 p.states[k + 1] = x;
             }
-            let conflict = first_conflict(&p, self.others, (config, derived), lane_d, &self.body);
+            let conflict = first_conflict(
+                &p,
+                self.others,
+                (config, derived),
+                lane_d,
+                &self.body,
+                margin,
+            );
             let cand = Candidate {
                 lane,
                 conflict,
@@ -726,7 +737,13 @@ impl Safety {
         let x0 = scene.agents[0].state;
         // 1. The plan: its committed part, then the emergency continuation.
         let plan = Path::of(out, x0);
-        let (cand, path) = check.fail_safe(&plan, commit);
+        // New trajectories are accepted with the host's body grown by
+        // `safety.accept_margin_m`, a kept one (the previous fail-safe) is checked without:
+        // what was accepted survives the next cycle's small deviations (noise, the others'
+        // motion within their bounds) instead of failing by a centimetre and switching to
+        // another lane's manoeuvre every cycle (C19).
+        let margin = c.accept_margin_m;
+        let (cand, path) = check.fail_safe(&plan, commit, margin);
         if cand.conflict.is_none() {
             return self.publish(
                 out,
@@ -750,7 +767,7 @@ impl Safety {
                     steps: keep,
                 };
                 shifted.controls[..keep].copy_from_slice(&prev.controls[shift..prev.steps]);
-                let (cand, path) = check.fail_safe(&shifted, keep);
+                let (cand, path) = check.fail_safe(&shifted, keep, 0.0);
                 if cand.conflict.is_none() {
                     return self.publish(
                         out,
@@ -766,20 +783,22 @@ impl Safety {
                 }
             }
         }
-        // 3. A new emergency manoeuvre from now.
-        let (cand, path) = check.fail_safe(&plan, 0);
-        if cand.conflict.is_none() {
-            return self.publish(
-                out,
-                &path,
-                (cand, SafetyVerdict::Emergency),
-                report,
-                scene.now,
-                dt,
-            );
-        }
-        if less_bad(&cand.conflict, &best.0.conflict) {
-            best = (cand, path);
+        // 3. A new emergency manoeuvre from now: with the margin, else without it.
+        for m in [margin, 0.0] {
+            let (cand, path) = check.fail_safe(&plan, 0, m);
+            if cand.conflict.is_none() {
+                return self.publish(
+                    out,
+                    &path,
+                    (cand, SafetyVerdict::Emergency),
+                    report,
+                    scene.now,
+                    dt,
+                );
+            }
+            if m == 0.0 && less_bad(&cand.conflict, &best.0.conflict) {
+                best = (cand, path);
+            }
         }
         let (cand, path) = best;
         report.published_conflict = cand.conflict;

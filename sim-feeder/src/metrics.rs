@@ -21,7 +21,7 @@
 //! | `lane_changes` | changes of the lane whose centre band (+-1.875 m) holds the host's centre |
 //! | `lane_changes_per_km` | `lane_changes` per km the host drove (its s at the end minus at the start) |
 //! | `lane_change_reversals` | lane changes back to the lane left less than 10 s before ([`REVERSAL_S`]); `lane_change_reversals_forced` counts those with a safety override between the two changes |
-//! | `time_below_rss_s` | time with the leader in line (the nearest vehicle ahead with lateral centre separation < car width) closer, bumper to bumper, than the RSS safe distance ([`rss_safe_gap`], [`RSS`]), outside cut-ins (the leader in another lane [`CUT_IN_S`] before) |
+//! | `time_below_rss_s` | time with the leader in line (the nearest vehicle ahead with lateral centre separation < car width) closer, bumper to bumper, than the RSS safe distance ([`rss_safe_gap`], [`RSS`]), outside cut-ins (the leader in another lane [`CUT_IN_S`] before, or closer than that distance ever since such a cut-in) |
 //! | `min_rss_margin_m` | min over the same steps of bumper gap minus RSS safe distance (negative: closer than RSS allows); null if never a leader in line |
 //! | `min_steady_headway_s` | min time headway to the leader in line in steady following: outside cut-ins, the host in its lane for [`CUT_IN_S`], speeds within 1 m/s, abs(s'') of the host < 0.5 m/s^2; null if never |
 //! | `final_lane` | that lane at the end: `right`, `center`, `left` |
@@ -118,7 +118,8 @@ pub fn rss_safe_gap(v_rear: f64, v_front: f64, p: &RssParams) -> f64 {
 #[serde(rename_all = "snake_case")]
 pub enum CollisionKind {
     /// At fault: the host's front into a vehicle ahead that had been in its lane for
-    /// [`CUT_IN_S`] (a rear-end by the host).
+    /// [`CUT_IN_S`] and whose distance, if unsafe, did not become so with its cut-in (a
+    /// rear-end by the host).
     HostFront,
     /// At fault: a side contact in which the host moved toward the other at least as fast
     /// as the other toward it (the host changing lanes into it or drifting).
@@ -135,7 +136,8 @@ pub enum CollisionKind {
     /// the host toward it.
     StruckSide,
     /// Not at fault: the host's front into a vehicle that cut in (in another lane
-    /// [`CUT_IN_S`] before) while the host brakes at RSS's proper response.
+    /// [`CUT_IN_S`] before, or closer than RSS's safe distance ever since its cut-in:
+    /// RSS's blame time) while the host brakes at RSS's proper response.
     CutInByOther,
 }
 
@@ -485,6 +487,9 @@ pub struct Metrics {
     contact: BTreeMap<(u32, u32), bool>,
     collisions: u64,
     kinds: CollisionKinds,
+    /// Per leader: since when it has been closer than RSS's safe distance, and whether
+    /// that began with its cut-in (RSS's blame time).
+    unsafe_since: BTreeMap<u32, (usize, bool)>,
     rss_s: f64,
     rss_margin: Option<f64>,
     steady_headway: Option<f64>,
@@ -529,6 +534,7 @@ impl Metrics {
             contact: BTreeMap::new(),
             collisions: 0,
             kinds: CollisionKinds::default(),
+            unsafe_since: BTreeMap::new(),
             rss_s: 0.0,
             rss_margin: None,
             steady_headway: None,
@@ -668,7 +674,12 @@ impl Metrics {
                 } else {
                     CollisionKind::StruckRear
                 }
-            } else if self.entered_lane_recently(other, step, host_lane) {
+            } else if self.entered_lane_recently(other, step, host_lane)
+                || self
+                    .unsafe_since
+                    .get(&other)
+                    .is_some_and(|(_, cut_in)| *cut_in)
+            {
                 if h[AS] <= -PROPER_RESPONSE_DECEL || h[VS] < 0.5 {
                     CollisionKind::CutInByOther
                 } else {
@@ -699,15 +710,25 @@ impl Metrics {
             })
             .min_by(|a, b| a.1[S].total_cmp(&b.1[S]));
         let Some(&(id, l)) = leader else {
+            self.unsafe_since.clear();
             return;
         };
+        self.unsafe_since.retain(|k, _| *k == id);
         let host_lane = self.lanes.lane_of(h[D]);
-        if self.entered_lane_recently(id, step, host_lane) {
-            return; // a cut-in: RSS gives the cutter the blame, not the follower
-        }
         let gap = f64::from(l[S] - h[S]) - f64::from(self.fp.length);
         let (vh, vl) = (f64::from(h[VS]), f64::from(l[VS]));
         let margin = gap - rss_safe_gap(vh, vl, &RSS);
+        // RSS's blame time: the unsafe distance began with a cut-in, and until it is
+        // safe again the cutter is to blame for it (if the host brakes properly).
+        let cut_in = self.entered_lane_recently(id, step, host_lane);
+        if margin < 0.0 {
+            self.unsafe_since.entry(id).or_insert((step, cut_in));
+        } else {
+            self.unsafe_since.remove(&id);
+        }
+        if cut_in || self.unsafe_since.get(&id).is_some_and(|(_, c)| *c) {
+            return; // a cut-in: RSS gives the cutter the blame, not the follower
+        }
         self.rss_margin = min_opt(self.rss_margin, margin);
         if margin < 0.0 {
             self.rss_s += self.dt;
@@ -1220,6 +1241,33 @@ mod tests {
         }
         let k = kind(braking, other);
         assert_eq!(k.cut_in_by_other, 1);
+    }
+
+    #[test]
+    fn a_cut_in_that_never_gets_a_safe_distance_stays_the_cutters() {
+        // The cutter is in the host's lane after 1.9 s, 5 m ahead and slower, and the
+        // contact comes 4 s later: past CUT_IN_S, but never at RSS's safe distance.
+        let cutter: Vec<State> = (0..70)
+            .map(|k| {
+                let t = k as f32 * 0.1;
+                let d = (3.75 - 2.0 * t).max(0.0);
+                [
+                    110.0 + 20.0 * t,
+                    d,
+                    20.0,
+                    if d > 0.0 { -2.0 } else { 0.0 },
+                    0.0,
+                    0.0,
+                ]
+            })
+            .collect();
+        let mut host = straight(100.0, 0.0, 20.0, 70);
+        for (k, x) in host.iter_mut().enumerate().skip(30) {
+            x[S] += 0.012 * ((k - 30) * (k - 30)) as f32;
+            x[AS] = -5.0;
+        }
+        let k = kind(host, cutter);
+        assert_eq!(k.cut_in_by_other, 1, "{k:?}");
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! | `scenario.toml` | the scenario file as read |
 //! | `planner.toml` | the planner configuration file, if one was given (`replay` uses it) |
 //! | `states.csv` | one row per vehicle and step: `step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control` (true states; the input applied from this step to the next, empty at the last step) |
-//! | `plans.jsonl` | one line per answer to the host's samples: status, reason, B, R, B_bar, R_bar, Phi and grad Phi at the host, equilibrium residuals, rho, fusion residual and energy, candidate costs, maneuver probabilities, the output digest; or the rejection |
+//! | `plans.jsonl` | one line per answer to the host's samples: status, reason, B, R, B_bar, R_bar, Phi and grad Phi at the host, equilibrium residuals, rho, fusion residual and energy, candidate costs, maneuver probabilities, what the safety layer did (`safety`: verdict, committed steps, emergency lane, road-clamped steps, the plan's and the published conflict), the output digest; or the rejection |
 //! | `predictions.jsonl` | one line per host plan: per predicted vehicle its candidates (`[s, d]` per step) with probability > 0 |
 //! | `inputs.jsonl` | every sample that reached a planner, exactly (floats as IEEE-754 bit patterns), with the digest of its answer: what `replay` feeds back |
 //! | `events.jsonl` | faults, rejections, host stops in lane, collisions, lane changes, scripts, missing field exports, termination |
@@ -431,8 +431,27 @@ fn plan_to_json(step: usize, t_s: f64, t: &Trajectory) -> Value {
         "maneuver_probabilities": d.maneuver_probabilities,
         "candidate_costs": costs,
         "first_control": t.controls[0],
+        "safety": {
+            "verdict": planner_core::safety::SafetyVerdict::from_code(d.safety.verdict)
+                .map_or("unknown", planner_core::safety::SafetyVerdict::name),
+            "committed_steps": d.safety.committed_steps,
+            "emergency_lane": d.safety.emergency_lane,
+            "road_clamped_steps": d.safety.road_clamped_steps,
+            "checked_vehicles": d.safety.checked_vehicles,
+            "plan_conflict": conflict(d.safety.plan_conflict_vehicle, d.safety.plan_conflict_step),
+            "published_conflict": conflict(d.safety.published_conflict_vehicle, d.safety.published_conflict_step),
+        },
         "digest": Digest::of(t).to_json(),
     })
+}
+
+/// A conflict of the safety check as JSON: `{"vehicle", "step"}`, or null for none.
+fn conflict(vehicle: u32, step: u32) -> Value {
+    if vehicle == planner_core::wire::NO_VEHICLE {
+        Value::Null
+    } else {
+        json!({ "vehicle": vehicle, "step": step })
+    }
 }
 
 #[cfg(test)]

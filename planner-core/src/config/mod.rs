@@ -669,6 +669,13 @@ serde_struct! {
         /// up to 0.5 m across it. 0.1 is two sigma_w; 0 is the form before.
         /// Range: [0, 1].
         pub lateral_accel_margin: f32,
+        /// The host's body is grown by this on every side when a new trajectory's
+        /// fail-safe (the plan's, or a new emergency manoeuvre) is checked, m; the kept one
+        /// (the previous fail-safe) is checked without it (C19). 0 is the form before:
+        /// what passed by a centimetre failed the next cycle, and the host switched
+        /// between an escape into the next lane and braking in its own every cycle.
+        /// Range: [0, 2].
+        pub accept_margin_m: f32,
     }
 }
 
@@ -688,6 +695,7 @@ impl Default for SafetyConfig {
             road_margin_m: 0.3,
             viability_jerk_fraction: 0.7,
             lateral_accel_margin: 0.1,
+            accept_margin_m: 0.3,
         }
     }
 }
@@ -715,6 +723,7 @@ impl SafetyConfig {
             1,
             "safety.lateral_accel_margin"
         )?;
+        range!(self.accept_margin_m, 0, 2, "safety.accept_margin_m")?;
         in_range(
             self.commit_s,
             0.0,
