@@ -297,8 +297,18 @@ impl IpcLink {
                 break i;
             }
             if t0.elapsed() > opts.connect_timeout {
+                // The name the user gave (`--prefix NAME` is the prefix `iupf_NAME_`).
+                let name = p
+                    .strip_prefix("iupf_")
+                    .and_then(|x| x.strip_suffix('_'))
+                    .unwrap_or("NAME");
+                let flag = if name.is_empty() {
+                    String::new()
+                } else {
+                    format!(" --prefix {name}")
+                };
                 return Err(err(format!(
-                    "no planner-host on prefix {p:?} within {:.0} s (start one with `planner-host --config configs/host.toml --prefix NAME` and give sim-feeder the same --prefix NAME, or use --spawn-host)",
+                    "no planner-host on prefix {p:?} within {:.0} s (start one with `planner-host --config configs/host.toml{flag}`, or use --spawn-host)",
                     opts.connect_timeout.as_secs_f64()
                 )));
             }

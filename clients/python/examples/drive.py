@@ -13,7 +13,8 @@ With no plan covering the time, the host coasts.
     python clients/python/examples/drive.py --cycles 50 --prefix demo
 
 The last line printed is always ``received=N valid=M collisions=K``: trajectories of this
-run received, how many were plans of the planner (``converged`` or ``iteration_cap``),
+run received, how many were plans to follow (``converged``, ``iteration_cap``,
+``budget_stop`` or ``safety_override``: ``is_plan``),
 and how many times the two vehicles' boxes came to overlap.
 
 A host in ``--trigger periodic`` mode plans the newest sample at each of its own
