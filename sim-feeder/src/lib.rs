@@ -32,6 +32,7 @@ pub mod plan_once;
 pub mod planner_config;
 pub mod plot;
 pub mod recorder;
+pub mod remetrics;
 pub mod replay;
 pub mod scenario;
 pub mod seeds;

@@ -113,6 +113,12 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The metrics of a recording made elsewhere (the SUMO bridge, another simulator):
+    /// DIR/summary.json from DIR's run.json, scenario.toml, states.csv and plans.jsonl.
+    Metrics {
+        /// The recording's directory.
+        dir: PathBuf,
+    },
     /// The paper's figures (a)-(d) and the trajectories of a recording, PNG and SVG.
     Plot {
         /// A directory written by `run` (or one seed of `batch --record`).
@@ -501,6 +507,15 @@ fn real_main() -> Result<ExitCode> {
             print_aggregate(&agg, &out);
             Ok(ExitCode::SUCCESS)
         }
+        Command::Metrics { dir } => {
+            let s = sim_feeder::remetrics::summarize(&dir)?;
+            let path = dir.join("summary.json");
+            let text = serde_json::to_string_pretty(&s).context("summary.json")?;
+            std::fs::write(&path, text + "\n")
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            print_summary(&s, &dir);
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Plot { dir, batch, out } => {
             let out = out.unwrap_or_else(|| dir.join("figures"));
             let done = sim_feeder::plot::plot(&dir, batch.as_deref(), &out)?;
@@ -837,6 +852,22 @@ fn print_aggregate(agg: &serde_json::Value, out: &Path) {
 }
 
 fn main() -> ExitCode {
+    // `sim-feeder ... | head`: stdout closed by the reader ends the program quietly with
+    // the shell's SIGPIPE status, as a Unix tool does, not with a panic and a backtrace.
+    // Everything is recorded before the summary is printed.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let msg = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default_hook(info);
+    }));
     match real_main() {
         Ok(code) => code,
         Err(e) => {

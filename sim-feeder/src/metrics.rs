@@ -767,16 +767,7 @@ impl Metrics {
 
     /// Observes a received host trajectory made at step `step`.
     pub fn observe_plan(&mut self, step: usize, t: &Trajectory) {
-        match t.status_code() {
-            Some(StatusCode::Converged) => self.status.converged += 1,
-            Some(StatusCode::IterationCap) => self.status.iteration_cap += 1,
-            Some(StatusCode::SafetyOverride) => {
-                self.status.safety_override += 1;
-                self.override_steps.push(step);
-            }
-            Some(StatusCode::BudgetStop) => self.status.budget_stop += 1,
-            Some(StatusCode::Fallback) | None => self.status.fallback += 1,
-        }
+        self.observe_status(step, t.status_code());
         if t.status_code() == Some(StatusCode::Fallback) {
             return;
         }
@@ -789,6 +780,21 @@ impl Metrics {
                 id: p.id,
                 positions: p.positions[lane][..=steps].to_vec(),
             });
+        }
+    }
+
+    /// Counts a received trajectory of status `code` made at step `step` (`None`: an
+    /// unknown code, counted as a fallback).
+    pub fn observe_status(&mut self, step: usize, code: Option<StatusCode>) {
+        match code {
+            Some(StatusCode::Converged) => self.status.converged += 1,
+            Some(StatusCode::IterationCap) => self.status.iteration_cap += 1,
+            Some(StatusCode::SafetyOverride) => {
+                self.status.safety_override += 1;
+                self.override_steps.push(step);
+            }
+            Some(StatusCode::BudgetStop) => self.status.budget_stop += 1,
+            Some(StatusCode::Fallback) | None => self.status.fallback += 1,
         }
     }
 

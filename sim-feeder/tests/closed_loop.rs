@@ -289,16 +289,33 @@ fn iupf_traffic_plans_every_vehicle_and_replays() {
 
 #[test]
 fn shipped_scenarios_load_and_the_paper_ones_are_section_8() {
-    for f in [
-        "lane_change.toml",
-        "overtaking.toml",
-        "cut_in.toml",
-        "hard_brake.toml",
-        "dense.toml",
-    ] {
-        let s = Scenario::load(&scenarios().join(f)).unwrap_or_else(|e| panic!("{f}: {e:#}"));
-        assert!(s.vehicles_for_seed(1).unwrap().len() <= 64);
+    // Every file shipped, not a list that a new scenario could be missing from.
+    let mut files: Vec<PathBuf> = std::fs::read_dir(scenarios())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 11, "{files:?}");
+    for f in &files {
+        let s = Scenario::load(f).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+        for seed in [0, 1, 199] {
+            let v = s.vehicles_for_seed(seed).unwrap();
+            assert!(v.len() <= 64, "{}", f.display());
+        }
     }
+    // The capacity scenario fills the wire; the standing cars stand from t = 0.
+    let d64 = Scenario::load(&scenarios().join("dense64.toml")).unwrap();
+    assert_eq!(d64.vehicles_for_seed(7).unwrap().len(), 64);
+    let stopped = Scenario::load(&scenarios().join("stopped_both_blocked.toml")).unwrap();
+    let standing = stopped
+        .vehicles
+        .iter()
+        .filter(|v| {
+            v.state[2] == 0.0 && v.desired_speed == sim_feeder::scenario::STANDING_DESIRED_SPEED
+        })
+        .count();
+    assert_eq!(standing, 2);
     for (f, slow) in [
         ("lane_change.toml", [270.0, 0.0]),
         ("overtaking.toml", [270.0, -3.75]),

@@ -159,8 +159,13 @@ enum Venv {
     Skipped(String),
 }
 
+/// The venv is shared by the tests of this file, which cargo runs in parallel: one sets
+/// it up at a time.
+static VENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// The venv's python with the client installed; reuses the venv and its install.
 fn venv_with_client(root: &Path, work: &Path) -> Venv {
+    let _one = VENV.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let client = root.join("clients/python");
     let venv = target_dir().join("python-client-venv");
     let python = venv.join("bin/python");
@@ -377,6 +382,116 @@ fn python_client_drives_the_host() {
     drop(host);
     drop(files);
     let _ = std::fs::remove_dir_all(&work);
+}
+
+/// SUMO (the `eclipse-sumo` and `libsumo` wheels) in the client's venv, reused; a failed
+/// install skips (the wheels exist for few platforms), with pip's last line as reason.
+fn venv_with_sumo(python: &Path, work: &Path) -> Result<(), String> {
+    let _one = VENV.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let have = |p: &Path| {
+        Command::new(p)
+            .args(["-c", "import libsumo, sumo"])
+            .current_dir(work)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if have(python) {
+        return Ok(());
+    }
+    let mut c = Command::new(python);
+    c.args(["-m", "pip", "install", "--no-input", "eclipse-sumo", "libsumo"])
+        .env("PIP_RETRIES", "2")
+        .env("PIP_DEFAULT_TIMEOUT", "60")
+        .env("PIP_DISABLE_PIP_VERSION_CHECK", "1");
+    let r = run(c, work, "pip-install-sumo", Duration::from_secs(1200));
+    if r.ok() && have(python) {
+        return Ok(());
+    }
+    let all = format!("{}\n{}", r.stdout, r.stderr);
+    let last = all.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+    Err(format!(
+        "pip could not install eclipse-sumo and libsumo: {}",
+        last.chars().take(240).collect::<String>()
+    ))
+}
+
+/// One short SUMO episode (issue 14): the bridge generates the road, SUMO's traffic at 20
+/// vehicles per km and lane, the host plans every step in lockstep, and `sim-feeder
+/// metrics` measures the recording. Every sample is answered, the host causes no
+/// collision and stays on the road, and nothing of the prefix is left.
+#[test]
+fn sumo_episode_is_driven_by_the_host_and_measured() {
+    const SUMO_TEST: &str = "sumo_episode";
+    let root = workspace_root();
+    let name = unique_prefix("sumo");
+    let work = target_dir().join("python-client").join(&name);
+    std::fs::create_dir_all(&work).expect("work directory");
+    let python = match venv_with_client(&root, &work) {
+        Venv::Ready(p) => p,
+        Venv::Skipped(reason) => {
+            record_skip(SUMO_TEST, &reason);
+            let _ = std::fs::remove_dir_all(&work);
+            return;
+        }
+    };
+    if let Err(reason) = venv_with_sumo(&python, &work) {
+        record_skip(SUMO_TEST, &reason);
+        let _ = std::fs::remove_dir_all(&work);
+        return;
+    }
+    let (host_bin, _) = release_binaries(&root, &work);
+    let feeder = host_bin.with_file_name("sim-feeder");
+    assert!(
+        feeder.exists(),
+        "{}: build it with cargo build --release",
+        feeder.display()
+    );
+    let out = work.join("episode");
+    let mut c = Command::new(&python);
+    c.current_dir(&root)
+        .arg(root.join("clients/python/examples/sumo_episode.py"))
+        .args(["--density", "20", "--seed", "3", "--duration-s", "10"])
+        .args(["--warmup-s", "5", "--prefix", &name, "--out"])
+        .arg(&out)
+        .arg("--host-binary")
+        .arg(&host_bin)
+        .arg("--sim-feeder")
+        .arg(&feeder);
+    let r = run(c, &work, "sumo-episode", Duration::from_secs(600));
+    let host_log = std::fs::read_to_string(out.join("host.log")).unwrap_or_default();
+    assert!(
+        r.ok(),
+        "{}\n--- host ---\n{host_log}",
+        r.describe("sumo_episode.py failed")
+    );
+    let s: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json written"),
+    )
+    .expect("summary.json is JSON");
+    let counts = &s["planner_status_counts"];
+    let answered: u64 = ["converged", "iteration_cap", "fallback", "safety_override", "budget_stop"]
+        .iter()
+        .map(|k| counts[k].as_u64().unwrap_or(0))
+        .sum();
+    assert_eq!(s["steps"], 101, "{s}");
+    assert_eq!(answered, 100, "every sample answered: {s}");
+    assert_eq!(counts["fallback"], 0, "{s}\n--- host ---\n{host_log}");
+    assert_eq!(s["collisions_at_fault"], 0, "{s}");
+    assert_eq!(s["time_off_road_s"], 0.0, "{s}");
+    // The script swept its prefix after stopping the host.
+    let marker = format!("iupf_{name}_");
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.contains(&marker))
+                .collect()
+        })
+        .unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&work);
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
 }
 
 #[test]

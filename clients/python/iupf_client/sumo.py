@@ -1,0 +1,295 @@
+"""SUMO co-simulation: planner-host drives one vehicle in SUMO's traffic.
+
+The bridge generates a straight multi-lane road with ``netconvert`` (no file from outside
+is needed), fills it with SUMO's own traffic (Krauss car following, LC2013 lane changes,
+continuous lane changes of ``--lanechange.duration``), lets SUMO drive the ego for a
+warm-up and then hands it to ``planner-host``: every step it sends the ego and the
+vehicles around it, waits for the answer to that very sample (lockstep), moves the ego to
+the planned state of the next step (``moveToXY``) and advances SUMO by one step. With
+``baseline=True`` SUMO keeps driving the ego on the same seed: the comparison.
+
+Frenet coordinates: the road runs along +x; ``s`` is the body centre along the road
+(SUMO reports the front bumper: ``s = x_front - length / 2``), ``d`` the lateral offset
+from the centre of the middle lane (positive to the left), as in ``sim-feeder``.
+
+It writes the recording that ``sim-feeder`` writes (``run.json``, ``scenario.toml``,
+``states.csv``, ``plans.jsonl``), so that ``sim-feeder metrics DIR`` computes the same
+``summary.json`` and ``sim-feeder plot DIR`` draws it. Only what the wire carries is
+planned with: every vehicle is the planner's 4.8 m x 1.8 m car (the wire has no
+dimensions yet), so SUMO's traffic is made of such cars.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+LENGTH = 4.8
+WIDTH = 1.8
+EGO = "ego"
+CAPACITY = 64
+
+
+@dataclass
+class Episode:
+    """One co-simulated episode."""
+
+    out: str
+    seed: int = 1
+    density: float = 20.0  # vehicles per km and lane
+    lanes: int = 3
+    lane_width: float = 3.75
+    length_m: float = 8000.0
+    duration_s: float = 60.0
+    warmup_s: float = 10.0
+    dt: float = 0.1
+    ego_start_m: float = 1500.0
+    window_behind_m: float = 150.0
+    window_ahead_m: float = 250.0
+    baseline: bool = False
+    answer_timeout_s: float = 5.0
+
+
+def sumo_binary(name: str) -> str:
+    """The SUMO tool ``name`` (``sumo``, ``netconvert``) of the installed ``eclipse-sumo``
+    package, else from ``SUMO_HOME``, else from the PATH."""
+    try:
+        import sumo  # the eclipse-sumo wheel
+
+        path = os.path.join(sumo.SUMO_HOME, "bin", name)
+        if os.path.exists(path):
+            return path
+    except ImportError:
+        pass
+    home = os.environ.get("SUMO_HOME")
+    if home and os.path.exists(os.path.join(home, "bin", name)):
+        return os.path.join(home, "bin", name)
+    return name
+
+
+def write_network(ep: Episode, work: str) -> str:
+    """A straight road of ``ep.lanes`` lanes of ``ep.lane_width`` m along +x, 130 km/h."""
+    nod = os.path.join(work, "road.nod.xml")
+    edg = os.path.join(work, "road.edg.xml")
+    net = os.path.join(work, "road.net.xml")
+    with open(nod, "w") as f:
+        f.write(f'<nodes><node id="a" x="0" y="0"/><node id="b" x="{ep.length_m}" y="0"/></nodes>\n')
+    with open(edg, "w") as f:
+        f.write(
+            f'<edges><edge id="road" from="a" to="b" numLanes="{ep.lanes}" speed="36.11" '
+            f'width="{ep.lane_width}"/></edges>\n'
+        )
+    subprocess.run(
+        [sumo_binary("netconvert"), "--node-files", nod, "--edge-files", edg, "-o", net,
+         "--no-turnarounds", "true", "--no-warnings", "true"],
+        check=True, capture_output=True, text=True,
+    )
+    return net
+
+
+def place_traffic(ep: Episode, sim, depart_speed: str = "20") -> None:
+    """``density`` cars per km and lane over the whole road at t = 0, evenly spaced with a
+    seeded jitter, SUMO's default car (Krauss, LC2013) at the planner's dimensions with a
+    speed factor drawn around 1 (sd 0.1). They enter at ``depart_speed`` m/s (SUMO's
+    ``max`` and ``desired`` leave some 200 of 470 cars waiting at 20 veh/km/lane) and
+    reach their own speeds during the warm-up."""
+    rng = random.Random(ep.seed)
+    sim.vehicletype.copy("DEFAULT_VEHTYPE", "car")
+    sim.vehicletype.setLength("car", LENGTH)
+    sim.vehicletype.setWidth("car", WIDTH)
+    sim.vehicletype.setMinGap("car", 2.5)
+    sim.vehicletype.copy("car", "egocar")
+    sim.route.add("r", ["road"])
+    spacing = 1000.0 / ep.density
+    n = 0
+    for lane in range(ep.lanes):
+        x = rng.uniform(LENGTH, spacing)
+        while x < ep.length_m - 200.0:
+            if abs(x - ep.ego_start_m) > spacing / 2 or lane != ep.lanes // 2:
+                vid = f"c{n}"
+                sim.vehicle.add(vid, "r", typeID="car", depart="0", departPos=f"{x:.2f}",
+                                departLane=str(lane), departSpeed=depart_speed)
+                sim.vehicle.setSpeedFactor(vid, max(0.6, rng.gauss(1.0, 0.1)))
+                n += 1
+            x += spacing * rng.uniform(0.7, 1.3)
+    sim.vehicle.add(EGO, "r", typeID="egocar", depart="0", departPos=f"{ep.ego_start_m:.2f}",
+                    departLane=str(ep.lanes // 2), departSpeed=depart_speed)
+
+
+class Frenet:
+    """SUMO coordinates to the planner's Frenet frame and back."""
+
+    def __init__(self, sim, lanes: int):
+        shape = sim.lane.getShape(f"road_{lanes // 2}") if lanes % 2 else None
+        if shape is None:  # an even lane count: between the two middle lanes
+            a = sim.lane.getShape(f"road_{lanes // 2 - 1}")[0][1]
+            b = sim.lane.getShape(f"road_{lanes // 2}")[0][1]
+            self.y0 = 0.5 * (a + b)
+        else:
+            self.y0 = shape[0][1]
+
+    def of(self, x_front: float, y: float) -> tuple:
+        return x_front - LENGTH / 2, y - self.y0
+
+    def to_xy(self, s: float, d: float) -> tuple:
+        return s + LENGTH / 2, d + self.y0
+
+
+def run_episode(ep: Episode, planner=None, log=print) -> dict:
+    """Runs one episode and writes its recording into ``ep.out``; returns the run's
+    counts. ``planner``: a connected :class:`iupf_client.PlannerClient` (not needed for a
+    baseline)."""
+    import libsumo as sim
+
+    os.makedirs(ep.out, exist_ok=True)
+    work = tempfile.mkdtemp(prefix="iupf-sumo-")
+    net = write_network(ep, work)
+    sim.start([sumo_binary("sumo"), "-n", net, "--step-length", str(ep.dt), "--seed", str(ep.seed),
+               "--lanechange.duration", "3", "--eager-insert", "true", "--no-step-log", "true", "--no-warnings", "true",
+               "--collision.action", "warn", "--collision.check-junctions", "false"])
+    try:
+        place_traffic(ep, sim)
+        frenet = Frenet(sim, ep.lanes)
+        return _loop(ep, sim, frenet, planner, log)
+    finally:
+        sim.close()
+
+
+def _vehicle_state(sim, vid: str, frenet: Frenet, prev: dict, dt: float) -> list:
+    x, y = sim.vehicle.getPosition(vid)
+    s, d = frenet.of(x, y)
+    vs = sim.vehicle.getSpeed(vid)
+    a = sim.vehicle.getAcceleration(vid)
+    p = prev.get(vid)
+    vd = (d - p[1]) / dt if p is not None else 0.0
+    ad = (vd - p[3]) / dt if p is not None else 0.0
+    return [s, d, vs, vd, a, max(-5.0, min(5.0, ad))]
+
+
+def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
+    steps = int(round(ep.duration_s / ep.dt))
+    warm = int(round(ep.warmup_s / ep.dt))
+    ids = {EGO: 0}
+    prev: dict = {}
+    rows = []
+    plans = []
+    counts = {"plans": 0, "fallbacks": 0, "no_answer": 0, "dropped_over_capacity": 0}
+    ego: Optional[list] = None
+    plan = None
+    for _ in range(warm):
+        sim.simulationStep()
+    for vid in sim.vehicle.getIDList():
+        prev[vid] = _vehicle_state(sim, vid, frenet, {}, ep.dt)
+    t0_ns = 0
+    for k in range(steps + 1):
+        t_ns = t0_ns + k * int(round(ep.dt * 1e9))
+        states = {}
+        for vid in sim.vehicle.getIDList():
+            states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt)
+        if ego is None or ep.baseline:
+            ego = states[EGO]
+        states[EGO] = ego
+        near = [v for v in states if v != EGO
+                and -ep.window_behind_m <= states[v][0] - ego[0] <= ep.window_ahead_m]
+        near.sort(key=lambda v: abs(states[v][0] - ego[0]))
+        counts["dropped_over_capacity"] += max(0, len(near) - (CAPACITY - 1))
+        near = near[: CAPACITY - 1]
+        for v in near:
+            ids.setdefault(v, len(ids))
+        control = "sumo" if ep.baseline else "planner"
+        jerk = ("", "")
+        if not ep.baseline and k < steps:
+            vehicles = [{"id": 0, "state": ego}] + [
+                {"id": ids[v], "state": states[v],
+                 "desired_speed": min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v))}
+                for v in near]
+            seq = planner.publish_states(vehicles, host_id=0, sim_time_ns=t_ns, lockstep=True)
+            answer = None
+            deadline = time.monotonic() + ep.answer_timeout_s
+            while answer is None and time.monotonic() < deadline:
+                t = planner.receive_trajectory()
+                if t is not None and t.answers_epoch == planner.epoch and t.answers_sequence == seq:
+                    answer = t
+                else:
+                    time.sleep(0.0005)
+            if answer is None:
+                counts["no_answer"] += 1
+            else:
+                plans.append({"step": k, "t_s": round(k * ep.dt, 6), "status": answer.status,
+                              "fallback_reason": answer.fallback_reason})
+                if answer.is_plan:
+                    counts["plans"] += 1
+                    plan = answer
+                else:
+                    counts["fallbacks"] += 1
+        lane = max(0, min(ep.lanes - 1, int(math.floor(ego[1] / ep.lane_width + ep.lanes / 2))))
+        next_ns = t_ns + int(round(ep.dt * 1e9))
+        if not ep.baseline and k < steps:
+            if plan is not None and plan.covers(next_ns):
+                j = plan.control_at(t_ns) or (0.0, 0.0)
+                jerk = (f"{j[0]:.6g}", f"{j[1]:.6g}")
+                new = list(plan.state_at(next_ns))
+            else:  # no plan to follow: brake in lane at 3 m/s^2
+                control = "stop_in_lane"
+                v = max(0.0, ego[2] - 3.0 * ep.dt)
+                new = [ego[0] + 0.5 * (ego[2] + v) * ep.dt, ego[1], v, 0.0, -3.0 if v > 0 else 0.0, 0.0]
+        rows.append((k, ego, 0, "host", control, jerk, lane))
+        for v in near:
+            st = states[v]
+            vl = max(0, min(ep.lanes - 1, int(math.floor(st[1] / ep.lane_width + ep.lanes / 2))))
+            rows.append((k, st, ids[v], "traffic", "sumo", ("", ""), vl))
+        if k == steps:
+            break
+        if not ep.baseline:
+            x, y = frenet.to_xy(new[0], new[1])
+            angle = 90.0 - math.degrees(math.atan2(new[3], max(new[2], 0.1)))
+            sim.vehicle.moveToXY(EGO, "road", -1, x, y, angle=angle, keepRoute=2)
+            sim.vehicle.setSpeed(EGO, max(0.0, new[2]))
+            ego = new
+        prev = states
+        sim.simulationStep()
+        if EGO not in sim.vehicle.getIDList():
+            log(f"the ego left the simulation at step {k}")
+            break
+    _write(ep, rows, plans, counts)
+    return counts
+
+
+def _write(ep: Episode, rows, plans, counts) -> None:
+    import json
+
+    with open(os.path.join(ep.out, "states.csv"), "w") as f:
+        f.write("step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control\n")
+        for k, st, vid, role, control, jerk, lane in rows:
+            x = ",".join(f"{v:.6g}" for v in st)
+            f.write(f"{k},{k * ep.dt:.6g},{vid},{role},cooperative,{x},{jerk[0]},{jerk[1]},{lane},{control}\n")
+    with open(os.path.join(ep.out, "plans.jsonl"), "w") as f:
+        for p in plans:
+            f.write(json.dumps(p) + "\n")
+    name = f"sumo_{ep.density:g}"
+    run = {
+        "scenario": name, "seed": ep.seed, "planner": "sumo" if ep.baseline else "iupf",
+        "traffic": "sumo", "link": "sumo-baseline" if ep.baseline else "ipc-lockstep",
+        "dt": ep.dt, "steps": int(round(ep.duration_s / ep.dt)),
+        "sumo": {"density_veh_per_km_lane": ep.density, "lanes": ep.lanes,
+                 "lane_width": ep.lane_width, "length_m": ep.length_m, "warmup_s": ep.warmup_s},
+        "counts": counts,
+    }
+    with open(os.path.join(ep.out, "run.json"), "w") as f:
+        json.dump(run, f, indent=2)
+    with open(os.path.join(ep.out, "scenario.toml"), "w") as f:
+        f.write(
+            f'# SUMO co-simulation: SUMO traffic at {ep.density:g} vehicles/km/lane; only the road and\n'
+            f'# the host are described here (for sim-feeder metrics and plot).\n'
+            f'name = "{name}"\nduration_s = {ep.duration_s}\ndt = {ep.dt}\nseed = {ep.seed}\n\n'
+            f'[road]\nlanes = {ep.lanes}\nlane_width = {ep.lane_width}\nlength_m = {ep.length_m}\n\n'
+            f'[termination]\nend_of_road = false\n\n'
+            f'[[vehicles]]\nid = 0\nhost = true\nstyle = "cooperative"\ns = {ep.ego_start_m}\n'
+            f'lane = "center"\nspeed = 22.0\n'
+        )
