@@ -165,7 +165,9 @@ static VENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// The venv's python with the client installed; reuses the venv and its install.
 fn venv_with_client(root: &Path, work: &Path) -> Venv {
-    let _one = VENV.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one = VENV
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let client = root.join("clients/python");
     let venv = target_dir().join("python-client-venv");
     let python = venv.join("bin/python");
@@ -387,7 +389,9 @@ fn python_client_drives_the_host() {
 /// SUMO (the `eclipse-sumo` and `libsumo` wheels) in the client's venv, reused; a failed
 /// install skips (the wheels exist for few platforms), with pip's last line as reason.
 fn venv_with_sumo(python: &Path, work: &Path) -> Result<(), String> {
-    let _one = VENV.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one = VENV
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let have = |p: &Path| {
         Command::new(p)
             .args(["-c", "import libsumo, sumo"])
@@ -401,16 +405,27 @@ fn venv_with_sumo(python: &Path, work: &Path) -> Result<(), String> {
         return Ok(());
     }
     let mut c = Command::new(python);
-    c.args(["-m", "pip", "install", "--no-input", "eclipse-sumo", "libsumo"])
-        .env("PIP_RETRIES", "2")
-        .env("PIP_DEFAULT_TIMEOUT", "60")
-        .env("PIP_DISABLE_PIP_VERSION_CHECK", "1");
+    c.args([
+        "-m",
+        "pip",
+        "install",
+        "--no-input",
+        "eclipse-sumo",
+        "libsumo",
+    ])
+    .env("PIP_RETRIES", "2")
+    .env("PIP_DEFAULT_TIMEOUT", "60")
+    .env("PIP_DISABLE_PIP_VERSION_CHECK", "1");
     let r = run(c, work, "pip-install-sumo", Duration::from_secs(1200));
     if r.ok() && have(python) {
         return Ok(());
     }
     let all = format!("{}\n{}", r.stdout, r.stderr);
-    let last = all.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+    let last = all
+        .lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("");
     Err(format!(
         "pip could not install eclipse-sumo and libsumo: {}",
         last.chars().take(240).collect::<String>()
@@ -471,10 +486,16 @@ fn sumo_episode_is_driven_by_the_host_and_measured() {
     )
     .expect("summary.json is JSON");
     let counts = &s["planner_status_counts"];
-    let answered: u64 = ["converged", "iteration_cap", "fallback", "safety_override", "budget_stop"]
-        .iter()
-        .map(|k| counts[k].as_u64().unwrap_or(0))
-        .sum();
+    let answered: u64 = [
+        "converged",
+        "iteration_cap",
+        "fallback",
+        "safety_override",
+        "budget_stop",
+    ]
+    .iter()
+    .map(|k| counts[k].as_u64().unwrap_or(0))
+    .sum();
     assert_eq!(s["steps"], 101, "{s}");
     assert_eq!(answered, 100, "every sample answered: {s}");
     assert_eq!(counts["fallback"], 0, "{s}\n--- host ---\n{host_log}");
