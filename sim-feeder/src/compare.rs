@@ -547,7 +547,7 @@ const COLUMNS: [Column; 18] = [
         better: Some(Better::Lower),
     },
     Column {
-        key: "at_fault_rate",
+        key: "collision_rate_at_fault",
         value: |r| Some(r.collision_rate_at_fault),
         decimals: 3,
         better: Some(Better::Lower),
@@ -719,7 +719,7 @@ is undefined are left out of its statistic; n/a = undefined in every run):
 | column | statistic |
 | --- | --- |
 | `collision_rate` | fraction of runs in which the host's box touched another vehicle's |
-| `at_fault_rate` | fraction of runs with a contact the host caused: its front into a vehicle that had kept the host's lane for 3 s, a side contact in which it moved toward the other at least as fast as the other toward it, struck from behind within 3 s of its own lane change, or its front into a vehicle that cut in while the host braked at less than 4 m/s^2 (`summary.json` `collision_kinds`) |
+| `collision_rate_at_fault` | fraction of runs with a contact the host caused: its front into a vehicle that had kept the host's lane for 3 s, a side contact in which it moved toward the other at least as fast as the other toward it, struck from behind within 3 s of its own lane change, or its front into a vehicle that cut in while the host braked at less than 4 m/s^2 (`summary.json` `collision_kinds`) |
 | `off_road_rate` | fraction of runs in which the host's body, at its heading, reached beyond a road edge |
 | `override_rate` | safety overrides (the plan replaced by the C19 fail-safe) over all trajectories received in the row's runs |
 | `time_below_rss_s` | mean over runs of the time closer to the leader in line than RSS's safe distance (response 0.5 s at up to 1.5 m/s^2, then braking at 6 m/s^2; the leader braking at up to 8 m/s^2), cut-ins (the leader in another lane within 3 s) left out, s |
@@ -882,7 +882,7 @@ mod tests {
             &[(summary(0, true, Some(12.0), None), vec![2.0])],
         );
         let md = markdown(&[a, b], "sim-feeder compare");
-        // collision_rate, at_fault_rate, off_road_rate, override_rate (no plans: n/a),
+        // collision_rate, collision_rate_at_fault, off_road_rate, override_rate (no plans: n/a),
         // time_below_rss_s, steady_headway_p5_s, lane_changes_per_km, unforced_reversals,
         // then the safety distance.
         let lead = "**0.000** | **0.000** | n/a | **0.00** | n/a | 0.00 | **0.000** |";

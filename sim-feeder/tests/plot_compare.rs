@@ -224,12 +224,19 @@ fn plot_writes_every_figure_with_bands() {
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
-const KEYS: [&str; 15] = [
+const KEYS: [&str; 22] = [
     "scenario",
     "planner",
     "runs",
     "seeds",
     "collision_rate",
+    "collision_rate_at_fault",
+    "off_road_rate",
+    "override_rate",
+    "time_below_rss_s",
+    "steady_headway_p5_s",
+    "lane_changes_per_km",
+    "unforced_reversals",
     "min_safety_distance_p5_m",
     "min_footprint_clearance_p5_m",
     "time_in_warning_s",
@@ -294,12 +301,21 @@ fn compare_rows_have_the_keys_and_consistent_numbers() {
         assert_eq!(keys, want);
         assert_eq!(r["runs"], 2);
         assert_eq!(r["seeds"], serde_json::json!([3, 4]));
-        for k in ["collision_rate", "lane_change_rate"] {
+        for k in [
+            "collision_rate",
+            "collision_rate_at_fault",
+            "off_road_rate",
+            "lane_change_rate",
+        ] {
             let x = r[k].as_f64().unwrap();
             assert!((0.0..=1.0).contains(&x), "{k} = {x}");
             // A rate over two runs is 0, 1/2 or 1.
             assert!([0.0, 0.5, 1.0].contains(&x), "{k} = {x}");
         }
+        assert!(
+            r["collision_rate_at_fault"].as_f64() <= r["collision_rate"].as_f64(),
+            "{r}"
+        );
         for k in [
             "time_in_warning_s",
             "mean_speed_mps",
