@@ -481,10 +481,7 @@ fn sumo_episode_is_driven_by_the_host_and_measured() {
         "{}\n--- host ---\n{host_log}",
         r.describe("sumo_episode.py failed")
     );
-    let s: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json written"),
-    )
-    .expect("summary.json is JSON");
+    let s = tests::read_json(&out.join("summary.json"));
     let counts = &s["planner_status_counts"];
     let answered: u64 = [
         "converged",
@@ -501,18 +498,13 @@ fn sumo_episode_is_driven_by_the_host_and_measured() {
     assert_eq!(counts["fallback"], 0, "{s}\n--- host ---\n{host_log}");
     assert_eq!(s["collisions_at_fault"], 0, "{s}");
     assert_eq!(s["time_off_road_s"], 0.0, "{s}");
-    // The script swept its prefix after stopping the host.
-    let marker = format!("iupf_{name}_");
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.contains(&marker))
-                .collect()
-        })
-        .unwrap_or_default();
+    // The script swept its prefix after stopping the host (what is left is removed here
+    // either way, so that a failure leaves nothing behind).
+    let full = format!("iupf_{name}_");
+    let left = tests::prefix_files(&full);
+    tests::sweep_prefix(&full);
     let _ = std::fs::remove_dir_all(&work);
-    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    assert!(left.is_empty(), "left of the prefix: {left:?}");
 }
 
 #[test]
