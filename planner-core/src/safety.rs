@@ -22,7 +22,10 @@
 //!
 //! If the plan fails, the previous cycle's verified fail-safe is published (shifted to
 //! now and checked again), else a newly computed emergency manoeuvre; if no candidate is
-//! collision-free, the one whose first conflict comes latest (then slowest) is. Each is a
+//! collision-free, the one whose conflict comes latest, where a conflict that would be the
+//! other vehicle's doing under RSS (a cut-in into the lane the host brakes in) counts
+//! `blameless_credit_s` later and one in the previous fail-safe's lane
+//! `no_safe_option_hysteresis_s` later; then the slowest. Each is a
 //! [`SafetyVerdict`] on the wire. The work is bounded: at most [`MAX_CANDIDATES`]
 //! emergency lanes per start, [`MAX_CHECK_STEPS`] steps per check, every vehicle once
 //! per step.
@@ -102,6 +105,11 @@ pub struct Conflict {
     pub step: usize,
     /// The host's speed there, m/s.
     pub speed: f32,
+    /// Whether under RSS the conflict would be the host's doing: false only when the
+    /// host brakes in the lane it is in and the other vehicle is the one coming into
+    /// that lane (a cut-in, the cutter's responsibility); true otherwise (the host enters
+    /// a lane with a vehicle in it, or does not keep its distance to a leader).
+    pub host_fault: bool,
 }
 
 /// What [`Safety::apply`] reports.
@@ -142,6 +150,8 @@ struct FailSafe {
     controls: [[f32; 2]; HORIZON],
     start: SimTime,
     steps: usize,
+    /// The lane its emergency continuation brakes in.
+    lane: usize,
 }
 
 /// The safety layer's state: the last verified fail-safe.
@@ -202,6 +212,11 @@ struct Lateral {
     /// What one step's process noise may add to d'', m/s^2
     /// (`safety.lateral_accel_margin`, C18).
     accel_margin: f32,
+    /// `tan(dynamics.psi_max_deg)` if the heading limit of C1 is enforced
+    /// (`safety.enforce_heading`), else `None`.
+    tan_psi: Option<f32>,
+    /// Lateral speed allowed above `s' tan(psi_max)`, m/s (`safety.heading_slack_mps`).
+    heading_slack: f32,
     dt: f32,
 }
 
@@ -213,8 +228,41 @@ impl Lateral {
             stop_jerk: derived.bounds.jerk_d * config.safety.viability_jerk_fraction,
             accel: derived.limits.a_lat,
             accel_margin: config.safety.lateral_accel_margin,
+            tan_psi: config
+                .safety
+                .enforce_heading
+                .then_some(derived.limits.tan_psi),
+            heading_slack: config.safety.heading_slack_mps,
             dt: derived.horizon.dt,
         }
+    }
+
+    /// How far the lateral speed of `x` would get above `s' tan(psi_max)` (plus the
+    /// slack) toward the left and the right in its lateral stop at the viability's jerk,
+    /// while its forward speed goes on changing at its present deceleration (<= 0: within
+    /// the heading limit of C1 on that side all the way); `(0, 0)` if the limit is not
+    /// enforced. The left one grows with the next jerk, the right one shrinks.
+    fn heading_excess(&self, x: &State) -> (f32, f32) {
+        let Some(tan) = self.tan_psi else {
+            return (0.0, 0.0);
+        };
+        let (mut v, mut a) = (x[VD], x[AD]);
+        let (vs, brake) = (x[VS].max(0.0), x[AS].min(0.0));
+        let dt = self.dt;
+        let h = 0.5 * dt * dt;
+        let (mut left, mut right) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
+        for k in 0..MAX_STOP_STEPS {
+            let allow = (vs + brake * k as f32 * dt).max(0.0) * tan + self.heading_slack;
+            left = left.max(v - allow);
+            right = right.max(-allow - v);
+            if v.abs() < 1e-3 && a.abs() < 1e-3 {
+                break;
+            }
+            let j = self.stop_jerk(v, a, self.stop_jerk);
+            v += dt * a + h * j;
+            a += dt * j;
+        }
+        (left, right)
     }
 
     /// The jerk of the fastest lateral stop from `(v, a)` at jerk bound `jerk`:
@@ -298,7 +346,7 @@ impl Lateral {
         // A viable state stays viable if one step's process noise pushes its lateral
         // acceleration `accel_margin` toward either edge (C18): the check of each side
         // takes the next state with d'' moved toward that side.
-        let ok = |j: f32| {
+        let road = |j: f32| {
             let n = next(j);
             if viable && self.accel_margin > 0.0 {
                 let mut up = n;
@@ -314,17 +362,49 @@ impl Lateral {
                 (l <= al, r <= ar)
             }
         };
+        // The heading limit of C1 made hard (`safety.enforce_heading`): the lateral speed
+        // the next state settles at stays within what its forward speed carries at
+        // psi_max, or, if this state is already beyond it (the process noise moving a
+        // slow car sideways), gets back at least as fast as the fastest lateral stop
+        // does. Without it, a plan crept sideways at walking speed (its soft penalty
+        // outweighed), and the body, turned 15-56 degrees by the heading of its velocity,
+        // reached up to 0.95 m beyond the edge (`stopped_both_blocked`, 27 runs of 200).
+        let (hl0, hr0) = self.heading_excess(x);
+        let (hal, har) = if hl0 <= 0.0 && hr0 <= 0.0 {
+            (0.0, 0.0)
+        } else {
+            let stop = self.stop_jerk(x[VD], x[AD], self.jerk);
+            let (hls, hrs) = self.heading_excess(&next(stop));
+            (hl0.min(hls).max(0.0) + 1e-4, hr0.min(hrs).max(0.0) + 1e-4)
+        };
+        let heading = |j: f32| {
+            let (l, r) = self.heading_excess(&next(j));
+            (l <= hal, r <= har)
+        };
+        let ok = |j: f32| {
+            let (rl, rr) = road(j);
+            let (hl, hr) = heading(j);
+            (rl && hl, rr && hr)
+        };
         if ok(wanted) == (true, true) {
             return wanted;
         }
-        // The left violation grows with j, the right one shrinks: the allowed set is an
-        // interval [lo, hi].
-        let hi = self.bound(|j| ok(j).0, true);
-        let lo = self.bound(|j| ok(j).1, false);
-        match (lo, hi) {
-            (Some(lo), Some(hi)) if lo <= hi => wanted.clamp(lo, hi),
-            _ => self.stop_jerk(x[VD], x[AD], self.jerk),
+        // Each left violation grows with j, each right one shrinks: the allowed set is
+        // an interval [lo, hi]. Where the road and the heading limit leave nothing
+        // together, the road alone decides.
+        for ok in [&ok as &dyn Fn(f32) -> (bool, bool), &road] {
+            if ok(wanted) == (true, true) {
+                return wanted;
+            }
+            let hi = self.bound(|j| ok(j).0, true);
+            let lo = self.bound(|j| ok(j).1, false);
+            if let (Some(lo), Some(hi)) = (lo, hi)
+                && lo <= hi
+            {
+                return wanted.clamp(lo, hi);
+            }
         }
+        self.stop_jerk(x[VD], x[AD], self.jerk)
     }
 
     /// The largest (`upper`) or smallest jerk in the box for which `ok` holds, `ok`
@@ -449,6 +529,8 @@ struct Occupancy {
     vd: f32,
     /// The lateral position its lateral motion stops at (the next lane centre).
     d_end: f32,
+    /// It is outside the host's lane and moving into it (a cut-in).
+    cuts_in: bool,
     half_l: f32,
     half_w: f32,
 }
@@ -525,6 +607,7 @@ fn occupancies(
     config: &PlannerConfig,
 ) -> heapless::Vec<Occupancy, { crate::MAX_VEHICLES }> {
     let host = &scene.agents[0].state;
+    let host_lane = config.road.lane_of(host[D]);
     let (l, w) = (config.dynamics.car_length, config.dynamics.car_width);
     let mut out = heapless::Vec::new();
     for a in scene.agents.iter().skip(1) {
@@ -533,13 +616,16 @@ fn occupancies(
         if same_lane && x[S] < host[S] {
             continue;
         }
-        let d_end = if x[VD].abs() < 0.05 {
-            x[D]
+        let (d_end, cuts_in) = if x[VD].abs() < 0.05 {
+            (x[D], false)
         } else {
             let lane = config
                 .road
                 .lane_of(x[D] + x[VD].signum() * 0.5 * config.road.lane_width);
-            config.road.lane_center(lane)
+            (
+                config.road.lane_center(lane),
+                !same_lane && lane == host_lane,
+            )
         };
         let _ = out.push(Occupancy {
             id: a.id,
@@ -549,6 +635,7 @@ fn occupancies(
             a0: x[AS],
             vd: x[VD],
             d_end,
+            cuts_in,
             half_l: 0.5 * l,
             half_w: 0.5 * w,
         });
@@ -572,6 +659,7 @@ fn first_conflict(
     let steps = t.steps;
     let v_max = config.dynamics.v_max;
     let mut x = t.states[0];
+    let keeps_lane = config.road.lane_of(x[D]) == config.road.lane_of(lane_d);
     for k in 0..MAX_CHECK_STEPS {
         if k <= steps {
             x = t.states[k];
@@ -592,6 +680,7 @@ fn first_conflict(
                     vehicle: o.id,
                     step: k,
                     speed: x[VS],
+                    host_fault: !(keeps_lane && o.cuts_in),
                 });
             }
         }
@@ -599,12 +688,49 @@ fn first_conflict(
     None
 }
 
-/// Whether conflict `a` is less bad than `b`: later, then slower.
-fn less_bad(a: &Option<Conflict>, b: &Option<Conflict>) -> bool {
-    match (a, b) {
-        (None, _) => true,
-        (Some(_), None) => false,
-        (Some(a), Some(b)) => a.step > b.step || (a.step == b.step && a.speed < b.speed),
+/// How the layer chooses when no candidate is collision-free (C19, "no safe option").
+#[derive(Clone, Copy, Debug)]
+struct Choice {
+    /// `safety.blameless_credit_s` in steps: a conflict that would be the other
+    /// vehicle's doing counts this much later.
+    blameless_steps: usize,
+    /// The lane of the previous cycle's published fail-safe.
+    kept_lane: Option<usize>,
+    /// `safety.no_safe_option_hysteresis_s` in steps: a candidate in `kept_lane` counts
+    /// its conflict this much later.
+    hysteresis_steps: usize,
+}
+
+impl Choice {
+    /// The form before: latest, then slowest.
+    #[cfg(test)]
+    const LITERAL: Self = Self {
+        blameless_steps: 0,
+        kept_lane: None,
+        hysteresis_steps: 0,
+    };
+
+    /// Whether candidate `a` is less bad than `b`: collision-free first; then the later
+    /// conflict, one the host would not be at fault for counted `blameless_steps` later
+    /// and one in the kept lane `hysteresis_steps` later; then the slower.
+    fn less_bad(&self, a: &Candidate, b: &Candidate) -> bool {
+        let (x, y) = match (&a.conflict, &b.conflict) {
+            (None, _) => return true,
+            (Some(_), None) => return false,
+            (Some(x), Some(y)) => (x, y),
+        };
+        let late = |c: &Conflict, lane: usize| {
+            let mut step = c.step;
+            if !c.host_fault {
+                step += self.blameless_steps;
+            }
+            if self.kept_lane == Some(lane) {
+                step += self.hysteresis_steps;
+            }
+            step
+        };
+        let (sx, sy) = (late(x, a.lane), late(y, b.lane));
+        sx > sy || (sx == sy && x.speed < y.speed)
     }
 }
 
@@ -624,6 +750,7 @@ struct Check<'c> {
     others: &'c [Occupancy],
     lat: Lateral,
     body: Body,
+    choice: Choice,
 }
 
 impl Check<'_> {
@@ -674,7 +801,7 @@ impl Check<'_> {
             }
             if best
                 .as_ref()
-                .is_none_or(|(b, _)| less_bad(&conflict, &b.conflict))
+                .is_none_or(|(b, _)| self.choice.less_bad(&cand, b))
             {
                 best = Some((cand, p));
             }
@@ -725,6 +852,12 @@ impl Safety {
                 length: config.dynamics.car_length,
                 width: config.dynamics.car_width,
                 min_heading_speed: c.min_heading_speed,
+            },
+            choice: Choice {
+                blameless_steps: libm::roundf(c.blameless_credit_s / derived.horizon.dt) as usize,
+                kept_lane: self.previous.map(|p| p.lane),
+                hysteresis_steps: libm::roundf(c.no_safe_option_hysteresis_s / derived.horizon.dt)
+                    as usize,
             },
         };
         let dt = derived.horizon.dt;
@@ -778,7 +911,7 @@ impl Safety {
                         dt,
                     );
                 }
-                if less_bad(&cand.conflict, &best.0.conflict) {
+                if check.choice.less_bad(&cand, &best.0) {
                     best = (cand, path);
                 }
             }
@@ -796,7 +929,7 @@ impl Safety {
                     dt,
                 );
             }
-            if m == 0.0 && less_bad(&cand.conflict, &best.0.conflict) {
+            if m == 0.0 && check.choice.less_bad(&cand, &best.0) {
                 best = (cand, path);
             }
         }
@@ -831,6 +964,7 @@ impl Safety {
             controls: path.controls,
             start: now,
             steps: path.steps,
+            lane: cand.lane,
         });
         report
     }
@@ -852,4 +986,48 @@ fn lane_order(nearest: usize, lanes: usize) -> [usize; MAX_CANDIDATES] {
         }
     }
     order
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(lane: usize, step: usize, host_fault: bool) -> Candidate {
+        Candidate {
+            lane,
+            conflict: Some(Conflict {
+                vehicle: 1,
+                step,
+                speed: 10.0,
+                host_fault,
+            }),
+            clamped: 0,
+        }
+    }
+
+    #[test]
+    fn the_choice_with_no_safe_option_prefers_blameless_then_the_kept_lane_then_later() {
+        let free = Candidate {
+            lane: 0,
+            conflict: None,
+            clamped: 0,
+        };
+        let rule = Choice {
+            blameless_steps: 10,
+            kept_lane: Some(1),
+            hysteresis_steps: 5,
+        };
+        // Collision-free beats everything.
+        assert!(rule.less_bad(&free, &cand(1, 30, false)));
+        assert!(!rule.less_bad(&cand(1, 30, false), &free));
+        // Blameless counts 10 steps later (on top of the kept lane's 5).
+        assert!(rule.less_bad(&cand(0, 10, false), &cand(2, 19, true)));
+        assert!(!rule.less_bad(&cand(0, 10, false), &cand(2, 21, true)));
+        assert!(rule.less_bad(&cand(1, 10, false), &cand(0, 24, true)));
+        assert!(!Choice::LITERAL.less_bad(&cand(0, 10, false), &cand(2, 19, true)));
+        // The kept lane holds unless another lane's conflict is more than 5 steps later.
+        assert!(rule.less_bad(&cand(1, 20, true), &cand(0, 24, true)));
+        assert!(rule.less_bad(&cand(0, 26, true), &cand(1, 20, true)));
+        assert!(!Choice::LITERAL.less_bad(&cand(1, 20, true), &cand(0, 24, true)));
+    }
 }

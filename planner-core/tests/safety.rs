@@ -160,6 +160,55 @@ fn an_off_road_host_is_brought_back_by_every_planner() {
 }
 
 #[test]
+fn a_slow_host_does_not_slide_sideways_in_any_plan() {
+    // Walking speed, off the lane centre, and (second case) already moving sideways as
+    // the process noise leaves it: every published step keeps to the heading limit of C1
+    // (`|d'| <= s' tan(psi_max)` plus the slack), or, from beyond it, brings the lateral
+    // speed down at once. Without the bound a plan crept sideways at 0.3 m/s with 0.5 m/s
+    // forward (C18, `safety.enforce_heading`).
+    for kind in PlannerKind::ALL {
+        let c = PlannerConfig {
+            planner: kind,
+            ..Default::default()
+        };
+        let tan = c.dynamics.psi_max_deg.to_radians().tan();
+        let allow = |x: &[f32; 6]| x[VS].max(0.0) * tan + c.safety.heading_slack_mps + 0.02;
+        for vd in [0.0f32, 0.3] {
+            let mut host = vehicle(0, 200.0, -2.0, 1.0);
+            host.desired_speed = 25.0;
+            host.state[VD] = vd;
+            let st = states(host, &[vehicle(1, 260.0, -3.75, 0.0)]);
+            let (_, t) = plan(&c, &st);
+            assert_well_formed(&t, &c);
+            let n = t.steps as usize;
+            if vd == 0.0 {
+                for (k, x) in t.states[..=n].iter().enumerate() {
+                    assert!(
+                        x[VD].abs() <= allow(x),
+                        "{kind:?} step {k}: d' {} at s' {}",
+                        x[VD],
+                        x[VS]
+                    );
+                }
+            } else {
+                // From 0.3 m/s sideways at 1 m/s: the lateral speed only falls until it
+                // is within the limit.
+                let k = t.states[..=n]
+                    .iter()
+                    .position(|x| x[VD].abs() <= allow(x))
+                    .unwrap_or_else(|| panic!("{kind:?} keeps sliding"));
+                assert!(
+                    t.states[..=k]
+                        .windows(2)
+                        .all(|w| w[1][VD] <= w[0][VD] + 1e-4),
+                    "{kind:?} slides faster first"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn a_stopped_car_ahead_is_never_run_into_by_any_planner() {
     // A car standing in the host's lane 100 m ahead, both other lanes blocked alongside:
     // whatever the planner wants, what is published stops behind it (at 25 m/s the host
@@ -239,6 +288,47 @@ fn a_follower_in_the_host_lane_is_the_follower_s_business() {
         "{:?}",
         t.diagnostics.safety
     );
+}
+
+#[test]
+fn with_no_safe_option_the_host_brakes_in_its_lane_rather_than_swerve_in_front_of_a_follower() {
+    // A jam at 15 m/s: a car 5 m ahead (bumper to bumper) cuts in from the left lane at
+    // 0.3 m/s sideways and may brake at 8 m/s^2 where the host brakes at 6; the left lane
+    // is taken beside the host, and a car 5 m/s faster comes up the right lane 15 m
+    // behind. Every candidate conflicts, braking in lane 0.2 s sooner than swerving right.
+    // Braking in its lane the conflict is the cutter's doing under RSS; swerving right in
+    // front of the follower it would be the host's. The form before (latest conflict
+    // first) swerves (C19, `safety.blameless_credit_s`).
+    let mut cutter = vehicle(1, 200.0 + 4.8 + 5.0, 3.0, 15.0);
+    cutter.state[VD] = -0.3;
+    let st = states(
+        vehicle(0, 200.0, 0.0, 15.0),
+        &[
+            cutter,
+            vehicle(2, 200.0 - 4.8 - 15.0, -3.75, 20.0),
+            vehicle(3, 200.0, 3.75, 15.0),
+        ],
+    );
+    let chosen = |c: &PlannerConfig| {
+        let (_, t) = plan(c, &st);
+        assert_well_formed(&t, c);
+        let s = t.diagnostics.safety;
+        assert_eq!(
+            SafetyVerdict::from_code(s.verdict),
+            Some(SafetyVerdict::NoSafeOption),
+            "{s:?}"
+        );
+        (s.emergency_lane, s.published_conflict_vehicle)
+    };
+    assert_eq!(
+        chosen(&PlannerConfig::default()),
+        (1, 1),
+        "brakes in its lane"
+    );
+    let mut literal = PlannerConfig::default();
+    literal.safety.blameless_credit_s = 0.0;
+    literal.safety.no_safe_option_hysteresis_s = 0.0;
+    assert_eq!(chosen(&literal), (0, 2), "the form before swerves right");
 }
 
 #[test]

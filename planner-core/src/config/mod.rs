@@ -676,6 +676,27 @@ serde_struct! {
         /// between an escape into the next lane and braking in its own every cycle.
         /// Range: [0, 2].
         pub accept_margin_m: f32,
+        /// When no candidate is collision-free (verdict `no_safe_option`), the one whose
+        /// first conflict comes latest is published; a conflict that would be the other
+        /// vehicle's doing under RSS (the host brakes in its lane and the other is
+        /// cutting into it) counts this much later, s (C19). 0 is the form before: in a
+        /// jam the host swerved into the next lane, in front of a faster follower, to
+        /// put a cut-in's conflict off by a few tenths of a second. Range: [0, 10].
+        pub blameless_credit_s: f32,
+        /// When no candidate is collision-free, one braking in the lane of the previous
+        /// cycle's published fail-safe counts its conflict this much later, s: the
+        /// emergency lane does not switch from one cycle to the next for a tenth of a
+        /// second (C19). 0 is the form before. Range: [0, 5].
+        pub no_safe_option_hysteresis_s: f32,
+        /// The heading limit of C1 (`|d'| <= s' tan(psi_max)`) is a hard bound on the
+        /// lateral input of every published step, as the road is (C18), not only a soft
+        /// penalty of the cost: a car at walking speed cannot move sideways. false is the
+        /// form before.
+        pub enforce_heading: bool,
+        /// Lateral speed allowed above `s' tan(psi_max)` by that bound, m/s: room for the
+        /// process noise of eq. 1, which moves even a standing car sideways.
+        /// Range: [0, 2].
+        pub heading_slack_mps: f32,
     }
 }
 
@@ -696,6 +717,10 @@ impl Default for SafetyConfig {
             viability_jerk_fraction: 0.7,
             lateral_accel_margin: 0.1,
             accept_margin_m: 0.3,
+            blameless_credit_s: 1.0,
+            no_safe_option_hysteresis_s: 0.5,
+            enforce_heading: true,
+            heading_slack_mps: 0.05,
         }
     }
 }
@@ -724,6 +749,14 @@ impl SafetyConfig {
             "safety.lateral_accel_margin"
         )?;
         range!(self.accept_margin_m, 0, 2, "safety.accept_margin_m")?;
+        range!(
+            self.no_safe_option_hysteresis_s,
+            0,
+            5,
+            "safety.no_safe_option_hysteresis_s"
+        )?;
+        range!(self.heading_slack_mps, 0, 2, "safety.heading_slack_mps")?;
+        range!(self.blameless_credit_s, 0, 10, "safety.blameless_credit_s")?;
         in_range(
             self.commit_s,
             0.0,
