@@ -6,10 +6,11 @@
 //! The host's candidates (C15) keep their costs and probabilities; only the choice of the
 //! executed one changes: the cheapest among the *allowed* lanes, kept over the previous
 //! target unless it is cheaper by more than
-//! `max(lane_switch_margin, lane_switch_fraction * |J_previous|)`. Allowed: during a
+//! `max(lane_switch_margin, lane_switch_fraction * |J_previous|)`, and has been so, for
+//! the same lane, in every plan for `lane_switch_persistence_s`. Allowed: during a
 //! change its origin and target only; otherwise every lane but the one last left, for
-//! `lane_reversal_cooldown_s` after that change ended. Zero margins and cool-down give the
-//! plain argmin of C15.
+//! `lane_reversal_cooldown_s` after that change ended. Zero margins, persistence and
+//! cool-down give the plain argmin of C15.
 
 use crate::MAX_CANDIDATES;
 use crate::config::ControlConfig;
@@ -24,6 +25,8 @@ pub struct Commitment {
     target: usize,
     /// The lane last left and when the change away from it ended.
     left: Option<(usize, SimTime)>,
+    /// The lane that has beaten the target by the margin in every plan since when.
+    challenger: Option<(usize, SimTime)>,
     /// Whether anything was committed yet.
     started: bool,
 }
@@ -50,6 +53,7 @@ impl Commitment {
             origin: 0,
             target: 0,
             left: None,
+            challenger: None,
             started: false,
         }
     }
@@ -118,13 +122,32 @@ impl Commitment {
                 .lane_switch_margin
                 .max(c.lane_switch_fraction * costs[keep].abs());
             if costs[best] < costs[keep] - margin {
-                best
+                // Cheaper by the margin: taken once it has been so, for this lane, in
+                // every plan for the persistence time. The candidates' costs jump by
+                // hundreds between consecutive plans in dense traffic (the best
+                // responses stop at their iteration cap), and a margin alone let the
+                // target flip left, right and back within a second.
+                let since = match self.challenger {
+                    Some((lane, since)) if lane == best => since,
+                    _ => now,
+                };
+                self.challenger = Some((best, since));
+                if now.secs_since(since) >= c.lane_switch_persistence_s as f64 - 1e-6 {
+                    best
+                } else {
+                    keep
+                }
             } else {
+                self.challenger = None;
                 keep
             }
         } else {
+            self.challenger = None;
             best
         };
+        if chosen != keep {
+            self.challenger = None;
+        }
         if chosen != self.target {
             if self.changing() && chosen == self.origin {
                 // Aborted back to the origin lane.
@@ -153,8 +176,13 @@ fn argmin(costs: &[f32; MAX_CANDIDATES], valid: &[bool; MAX_CANDIDATES]) -> Opti
 mod tests {
     use super::*;
 
+    /// The defaults without the persistence time (the tests of the margins and the
+    /// cool-down decide in one plan).
     fn cfg() -> ControlConfig {
-        ControlConfig::default()
+        ControlConfig {
+            lane_switch_persistence_s: 0.0,
+            ..ControlConfig::default()
+        }
     }
 
     fn at(lane: usize, settled: bool) -> HostLane {
@@ -222,10 +250,53 @@ mod tests {
     }
 
     #[test]
+    fn a_cheaper_lane_is_taken_only_once_it_has_stayed_cheaper() {
+        let mut m = Commitment::new();
+        let c = ControlConfig::default();
+        assert!(c.lane_switch_persistence_s >= 0.2);
+        let s = |t: f64| SimTime((t * 1e9) as i64);
+        assert_eq!(
+            m.choose(&[100.0, 90.0, 95.0], &ALL, at(1, true), s(0.0), &c),
+            1
+        );
+        // The left lane much cheaper for one plan, then the right for one: neither is
+        // taken.
+        assert_eq!(
+            m.choose(&[100.0, 90.0, 10.0], &ALL, at(1, true), s(0.1), &c),
+            1
+        );
+        assert_eq!(
+            m.choose(&[10.0, 90.0, 100.0], &ALL, at(1, true), s(0.2), &c),
+            1
+        );
+        // The left lane cheaper in every plan: taken after the persistence time.
+        let mut t = 0.3;
+        while t < 0.3 + c.lane_switch_persistence_s as f64 - 0.05 {
+            assert_eq!(
+                m.choose(&[100.0, 90.0, 10.0], &ALL, at(1, true), s(t), &c),
+                1,
+                "at {t}"
+            );
+            t += 0.1;
+        }
+        assert_eq!(
+            m.choose(
+                &[100.0, 90.0, 10.0],
+                &ALL,
+                at(1, true),
+                s(0.3 + c.lane_switch_persistence_s as f64),
+                &c
+            ),
+            2
+        );
+    }
+
+    #[test]
     fn without_margins_it_is_the_plain_argmin() {
         let mut c = cfg();
         c.lane_switch_margin = 0.0;
         c.lane_switch_fraction = 0.0;
+        c.lane_switch_persistence_s = 0.0;
         c.lane_reversal_cooldown_s = 0.0;
         let mut m = Commitment::new();
         assert_eq!(

@@ -513,6 +513,10 @@ serde_struct! {
         /// ... or by this fraction of the target's cost, whichever is larger.
         /// Range: [0, 1].
         pub lane_switch_fraction: f32,
+        /// ... and has been, for the same lane, in every plan for this long, s (C21): a
+        /// single plan's cost jump does not move the target. 0 is the form before.
+        /// Range: [0, 5].
+        pub lane_switch_persistence_s: f32,
         /// The lane last left is not taken again for this long after the change, s.
         /// Range: [0, 60].
         pub lane_reversal_cooldown_s: f32,
@@ -535,6 +539,7 @@ impl Default for ControlConfig {
             cost_scale: 20.0,
             lane_switch_margin: 20.0,
             lane_switch_fraction: 0.1,
+            lane_switch_persistence_s: 0.3,
             lane_reversal_cooldown_s: 10.0,
         }
     }
@@ -1039,6 +1044,12 @@ impl ControlConfig {
         range!(c.cost_scale, 1e-3, 1e6, "control.cost_scale")?;
         range!(c.lane_switch_margin, 0, 1e6, "control.lane_switch_margin")?;
         range!(c.lane_switch_fraction, 0, 1, "control.lane_switch_fraction")?;
+        range!(
+            c.lane_switch_persistence_s,
+            0,
+            5,
+            "control.lane_switch_persistence_s"
+        )?;
         range!(
             c.lane_reversal_cooldown_s,
             0,
