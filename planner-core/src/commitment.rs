@@ -78,7 +78,8 @@ impl Commitment {
         now: SimTime,
         c: &ControlConfig,
     ) -> usize {
-        if !self.started {
+        let first = !self.started;
+        if first {
             self.origin = host.lane;
             self.target = host.lane;
             self.started = true;
@@ -132,7 +133,8 @@ impl Commitment {
                     _ => now,
                 };
                 self.challenger = Some((best, since));
-                if now.secs_since(since) >= c.lane_switch_persistence_s as f64 - 1e-6 {
+                // The first plan of a run has nothing to persist against: it decides.
+                if first || now.secs_since(since) >= c.lane_switch_persistence_s as f64 - 1e-6 {
                     best
                 } else {
                     keep
@@ -255,6 +257,7 @@ mod tests {
         let c = ControlConfig::default();
         assert!(c.lane_switch_persistence_s >= 0.2);
         let s = |t: f64| SimTime((t * 1e9) as i64);
+        // The first plan decides at once (here: to keep its lane).
         assert_eq!(
             m.choose(&[100.0, 90.0, 95.0], &ALL, at(1, true), s(0.0), &c),
             1
@@ -289,6 +292,17 @@ mod tests {
             ),
             2
         );
+    }
+
+    #[test]
+    fn the_first_plan_of_a_run_needs_no_persistence() {
+        let mut m = Commitment::new();
+        let c = ControlConfig::default();
+        assert_eq!(
+            m.choose(&[100.0, 90.0, 10.0], &ALL, at(1, true), SimTime(0), &c),
+            2
+        );
+        assert!(m.changing());
     }
 
     #[test]

@@ -671,7 +671,9 @@ serde_struct! {
         /// (C18). Near the boundary the lateral stop's peak moves by up to 10 m per
         /// m/s^2 of d'' (at d'' = 1 m/s^2 and the jerk bound of 1 m/s^3), so one step of
         /// eq. 1's noise (sigma_w = 0.05 m/s^2) carries a state that rides the boundary
-        /// up to 0.5 m across it. 0.1 is two sigma_w; 0 is the form before.
+        /// up to 0.5 m across it. 0.2 is four sigma_w: at two (0.1), a run of same-signed
+        /// noise over a few steps still carried the body up to 0.3 m beyond the edge in
+        /// 9 of 100 `stopped_both_blocked` runs (none at 0.2); 0 is the form before.
         /// Range: [0, 1].
         pub lateral_accel_margin: f32,
         /// The host's body is grown by this on every side when a new trajectory's
@@ -720,7 +722,7 @@ impl Default for SafetyConfig {
             min_heading_speed: 0.5,
             road_margin_m: 0.3,
             viability_jerk_fraction: 0.7,
-            lateral_accel_margin: 0.1,
+            lateral_accel_margin: 0.2,
             accept_margin_m: 0.3,
             blameless_credit_s: 1.0,
             no_safe_option_hysteresis_s: 0.5,
