@@ -237,32 +237,22 @@ impl Lateral {
         }
     }
 
-    /// How far the lateral speed of `x` would get above `s' tan(psi_max)` (plus the
-    /// slack) toward the left and the right in its lateral stop at the viability's jerk,
-    /// while its forward speed goes on changing at its present deceleration (<= 0: within
-    /// the heading limit of C1 on that side all the way); `(0, 0)` if the limit is not
-    /// enforced. The left one grows with the next jerk, the right one shrinks.
+    /// How far the lateral speed of `x`, once its lateral acceleration is ramped to 0 at
+    /// the viability's jerk, would be above `s' tan(psi_max)` (plus the slack) at its
+    /// present forward speed, toward the left and the right (<= 0: within the heading
+    /// limit of C1 on that side); `(0, 0)` if the limit is not enforced. The left one
+    /// grows with the next jerk, the right one shrinks. The forward speed is not
+    /// anticipated: with the braking carried on over the whole lateral stop, a host
+    /// braking hard could barely move sideways at any speed, and IDM + MOBIL behind a
+    /// braking cut-in (`cut_in_brake`, seeds 20-39) collided in 13 runs of 20 (3
+    /// without the bound).
     fn heading_excess(&self, x: &State) -> (f32, f32) {
         let Some(tan) = self.tan_psi else {
             return (0.0, 0.0);
         };
-        let (mut v, mut a) = (x[VD], x[AD]);
-        let (vs, brake) = (x[VS].max(0.0), x[AS].min(0.0));
-        let dt = self.dt;
-        let h = 0.5 * dt * dt;
-        let (mut left, mut right) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
-        for k in 0..MAX_STOP_STEPS {
-            let allow = (vs + brake * k as f32 * dt).max(0.0) * tan + self.heading_slack;
-            left = left.max(v - allow);
-            right = right.max(-allow - v);
-            if v.abs() < 1e-3 && a.abs() < 1e-3 {
-                break;
-            }
-            let j = self.stop_jerk(v, a, self.stop_jerk);
-            v += dt * a + h * j;
-            a += dt * j;
-        }
-        (left, right)
+        let peak = x[VD] + x[AD] * x[AD].abs() / (2.0 * self.stop_jerk);
+        let allow = x[VS].max(0.0) * tan + self.heading_slack;
+        (peak - allow, -allow - peak)
     }
 
     /// The jerk of the fastest lateral stop from `(v, a)` at jerk bound `jerk`:
@@ -488,12 +478,19 @@ fn enforce_road(p: &mut Path, upto: usize, lat: &Lateral, body: &Body) -> usize 
 }
 
 /// The emergency law (C19): brake at `decel`, reached at the longitudinal jerk bound and
-/// released to stand still with no acceleration left, while the lateral motion settles on
+/// held until the car stands (`hold`, `safety.emergency_hold_brake`; the brakes then hold
+/// it, as [`dynamics::step_held`] does), or else released in time to stand still with no
+/// acceleration left (the form before), while the lateral motion settles on
 /// the lane centre `lane_d` without overshoot (the saturated cascade of
 /// [`crate::traffic::lateral_jerk`]). The braking pauses, early enough for the
 /// deceleration to be taken back, while the speed is too low for the lateral speed left
 /// (`|d'| <= s' tan(psi_max)`, C1): a car cannot move sideways.
-fn emergency_control(x: &State, lane_d: f32, decel: f32, derived: &Derived) -> [f32; 2] {
+fn emergency_control(
+    x: &State,
+    lane_d: f32,
+    (decel, hold): (f32, bool),
+    derived: &Derived,
+) -> [f32; 2] {
     let b = &derived.bounds;
     let dt = derived.horizon.dt;
     let v = x[VS].max(0.0);
@@ -509,7 +506,11 @@ fn emergency_control(x: &State, lane_d: f32, decel: f32, derived: &Derived) -> [
     // back to zero at the jerk bound (`release`): pausing only at the floor left the car
     // at 0.26 m/s with 0.47 m/s of lateral speed, its body turned 61 degrees and 0.16 m
     // beyond the edge (tests/safety.rs, the property test's counterexample).
-    let a_target = if v <= release + 0.05 || (v <= lateral_floor + release && x[VD].abs() > 0.02) {
+    // Releasing to stand still without deceleration is comfortable and costs about 1 m
+    // of stopping distance from 6 m/s^2 (the last 6 m/s ramped out over 2 s); the others
+    // are assumed to brake until they stand (C20), and so does the safe gap of C22.
+    let released = !hold && v <= release + 0.05;
+    let a_target = if released || (v <= lateral_floor + release && x[VD].abs() > 0.02) {
         0.0
     } else {
         -decel
@@ -667,7 +668,12 @@ fn first_conflict(
             if x[VS] <= 0.0 && x[AS].abs() < 1e-3 {
                 break;
             }
-            let u = emergency_control(&x, lane_d, c.emergency_decel, derived);
+            let u = emergency_control(
+                &x,
+                lane_d,
+                (c.emergency_decel, c.emergency_hold_brake),
+                derived,
+            );
             x = dynamics::step_held(&x, &u, dt);
         }
         let time = k as f32 * dt;
@@ -777,7 +783,12 @@ impl Check<'_> {
             let mut p = base;
             let mut x = x_commit;
             for k in commit..steps {
-                let u = emergency_control(&x, lane_d, decel, derived);
+                let u = emergency_control(
+                    &x,
+                    lane_d,
+                    (decel, config.safety.emergency_hold_brake),
+                    derived,
+                );
                 let j = self.lat.viable_jerk(&x, u[0], u[1], &self.body);
                 p.controls[k] = [u[0], j];
                 x = dynamics::step_held(&x, &p.controls[k], dt);

@@ -704,6 +704,11 @@ serde_struct! {
         /// process noise of eq. 1, which moves even a standing car sideways.
         /// Range: [0, 2].
         pub heading_slack_mps: f32,
+        /// The emergency continuation of C19 brakes until the car stands, and the
+        /// brakes hold it there, as the others are assumed to (C20). false is the form
+        /// before: the deceleration released in time to stand still without any, about
+        /// 1 m longer from 6 m/s^2.
+        pub emergency_hold_brake: bool,
     }
 }
 
@@ -728,6 +733,7 @@ impl Default for SafetyConfig {
             no_safe_option_hysteresis_s: 0.5,
             enforce_heading: true,
             heading_slack_mps: 0.05,
+            emergency_hold_brake: true,
         }
     }
 }
