@@ -358,7 +358,8 @@ impl Lateral {
         // slow car sideways), gets back at least as fast as the fastest lateral stop
         // does. Without it, a plan crept sideways at walking speed (its soft penalty
         // outweighed), and the body, turned 15-56 degrees by the heading of its velocity,
-        // reached up to 0.95 m beyond the edge (`stopped_both_blocked`, 27 runs of 200).
+        // reached up to 0.95 m beyond the edge (`stopped_both_blocked` seeds 0-99: 17 runs
+        // off road without the bound, 9 with it, at the noise margin's first value 0.1).
         let (hl0, hr0) = self.heading_excess(x);
         let (hal, har) = if hl0 <= 0.0 && hr0 <= 0.0 {
             (0.0, 0.0)
