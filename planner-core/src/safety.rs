@@ -377,9 +377,6 @@ impl Lateral {
             let (hl, hr) = heading(j);
             (rl && hl, rr && hr)
         };
-        if ok(wanted) == (true, true) {
-            return wanted;
-        }
         // Each left violation grows with j, each right one shrinks: the allowed set is
         // an interval [lo, hi]. Where the road and the heading limit leave nothing
         // together, the road alone decides.
