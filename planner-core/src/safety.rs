@@ -45,6 +45,8 @@ pub const MAX_CHECK_STEPS: usize = 240;
 const MAX_STOP_STEPS: usize = 160;
 /// Bisection steps of the viable lateral jerk.
 const BISECTIONS: usize = 14;
+/// Points across the lateral jerk box at which the viable lateral jerk is searched.
+const GRID: usize = 9;
 
 /// What the safety layer did with a plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -173,6 +175,9 @@ struct Body {
     width: f32,
     /// Below this speed the heading is taken along the road.
     min_heading_speed: f32,
+    /// The extent of the lateral viability at the largest heading of the lateral stop
+    /// (`safety.heading_along_stop`, C18), not at the present one.
+    heading_along_stop: bool,
 }
 
 impl Body {
@@ -201,6 +206,8 @@ fn heading(vs: f32, vd: f32, min_speed: f32) -> (f32, f32) {
 struct Lateral {
     /// Road edge less `safety.road_margin_m`, m.
     edge: f32,
+    /// `safety.road_margin_m`, m.
+    margin: f32,
     /// Jerk bound, m/s^3.
     jerk: f32,
     /// The jerk the viability's lateral stop is computed with, m/s^3: the bound times
@@ -224,6 +231,7 @@ impl Lateral {
     fn of(config: &PlannerConfig, derived: &Derived) -> Self {
         Self {
             edge: config.road.half_width() - config.safety.road_margin_m,
+            margin: config.safety.road_margin_m,
             jerk: derived.bounds.jerk_d,
             stop_jerk: derived.bounds.jerk_d * config.safety.viability_jerk_fraction,
             accel: derived.limits.a_lat,
@@ -271,11 +279,40 @@ impl Lateral {
         ((target - a) / self.dt).clamp(-jerk, jerk)
     }
 
-    /// The extreme lateral positions of the lateral stop from `x` at the viability's jerk
-    /// (`stop_jerk`).
-    fn excursion(&self, x: &State) -> (f32, f32) {
+    /// The extreme lateral positions of the body's sides over the lateral stop from `x`
+    /// at the viability's jerk (`stop_jerk`): with the body's extent at its heading
+    /// (`heading`) or its width alone. With `safety.heading_along_stop` the extent is
+    /// taken at every step of the stop, at the heading of that step's velocity, the
+    /// forward speed carrying on the present braking (never the present acceleration):
+    /// a host that moves back toward its lane turns, its rear swings toward the edge it
+    /// moves away from, and a braking one turns further for the same lateral speed.
+    /// Without it (the form before) the extent is the present one's throughout.
+    fn excursion(&self, x: &State, body: &Body, heading: bool) -> (f32, f32) {
         let (mut d, mut v, mut a) = (x[D], x[VD], x[AD]);
-        let (mut lo, mut hi) = (d, d);
+        let along = heading && body.heading_along_stop;
+        let half = |vs: f32, vd: f32| {
+            if heading {
+                let mut y = *x;
+                // Along the stop, a forward speed below the one at which the heading
+                // counts is taken as that speed: the host may pull away (or brake to a
+                // stand) with the lateral speed it has, and its heading then jumps to
+                // that of `(min_heading_speed, d')` (`stopped_both_blocked` seed 54: at
+                // rest, 0.11 m/s sideways from the noise, then pulling away: 12.5
+                // degrees at 0.5 m/s).
+                y[VS] = if along {
+                    vs.max(body.min_heading_speed)
+                } else {
+                    vs
+                };
+                y[VD] = vd;
+                body.half_extents(&y).1.max(0.5 * body.width)
+            } else {
+                0.5 * body.width
+            }
+        };
+        let e0 = half(x[VS], v);
+        let (mut lo, mut hi) = (d - e0, d + e0);
+        let (mut vs, brake) = (x[VS].max(0.0), x[AS].min(0.0));
         let dt = self.dt;
         let (h, c) = (0.5 * dt * dt, dt * dt * dt / 6.0);
         for _ in 0..MAX_STOP_STEPS {
@@ -286,8 +323,14 @@ impl Lateral {
             d += dt * v + h * a + c * j;
             v += dt * a + h * j;
             a += dt * j;
-            lo = lo.min(d);
-            hi = hi.max(d);
+            let e = if along {
+                vs = (vs + dt * brake).max(0.0);
+                half(vs, v)
+            } else {
+                e0
+            };
+            lo = lo.min(d - e);
+            hi = hi.max(d + e);
         }
         (lo, hi)
     }
@@ -296,13 +339,8 @@ impl Lateral {
     /// fastest lateral stop (<= 0: viable on that side), with the body's extent at its
     /// heading, or (`heading` false) its width alone.
     fn violation(&self, x: &State, body: &Body, heading: bool) -> (f32, f32) {
-        let (lo, hi) = self.excursion(x);
-        let half_d = if heading {
-            body.half_extents(x).1.max(0.5 * body.width)
-        } else {
-            0.5 * body.width
-        };
-        (hi + half_d - self.edge, -self.edge - (lo - half_d))
+        let (lo, hi) = self.excursion(x, body, heading);
+        (hi - self.edge, -self.edge - lo)
     }
 
     /// The lateral jerk for `x` closest to `wanted` that leaves the next state viable. A
@@ -323,8 +361,17 @@ impl Lateral {
         // body turned toward an edge): measured with the heading, or the width-only
         // measure would let the state drift further out; off the road by the width too:
         // by the width, so that turning back is not counted against it.
+        // "Off the road by the width" is judged against the road's real edges, not the
+        // margin's (`heading_along_stop`): a host between the two turning back toward
+        // its lane swings its rear across the real edge (`stopped_both_blocked` seed 85,
+        // at rest 0.004 m inside the margin, then pulling away toward the lane centre).
         let (ln, rn) = self.violation(x, body, false);
-        let heading = viable || (ln <= 0.0 && rn <= 0.0);
+        let slack = if body.heading_along_stop {
+            self.margin
+        } else {
+            0.0
+        };
+        let heading = viable || (ln <= slack && rn <= slack);
         let (al, ar) = if viable {
             (0.0, 0.0)
         } else {
@@ -377,39 +424,60 @@ impl Lateral {
             let (hl, hr) = heading(j);
             (rl && hl, rr && hr)
         };
-        // Each left violation grows with j, each right one shrinks: the allowed set is
-        // an interval [lo, hi]. Where the road and the heading limit leave nothing
-        // together, the road alone decides.
-        for ok in [&ok as &dyn Fn(f32) -> (bool, bool), &road] {
-            if ok(wanted) == (true, true) {
-                return wanted;
-            }
-            let hi = self.bound(|j| ok(j).0, true);
-            let lo = self.bound(|j| ok(j).1, false);
-            if let (Some(lo), Some(hi)) = (lo, hi)
-                && lo <= hi
-            {
-                return wanted.clamp(lo, hi);
+        // The allowed set is searched, not assumed monotone: the body's extent at its
+        // heading makes the violation toward the edge the host moves away from grow
+        // again with the speed it moves away at (a slow host turning back toward its
+        // lane swings its rear out), so "each right violation shrinks with j" no longer
+        // holds, and the bisection of the form before took an end of the box that was
+        // allowed for the one that was not (`stopped_both_blocked` seed 85: the host
+        // steered back at the whole bound at 0.9 m/s and its rear corner left the road).
+        // The lateral stops (at the viability's jerk and at the whole bound) are among
+        // the points tried: from a viable state the first keeps it viable, and the
+        // allowance of a state that is not is what the second does. Where the road and
+        // the heading limit leave nothing together, the road alone decides.
+        let stops = [
+            self.stop_jerk(x[VD], x[AD], self.stop_jerk),
+            self.stop_jerk(x[VD], x[AD], self.jerk),
+        ];
+        let both = |j: f32| ok(j) == (true, true);
+        let road_only = |j: f32| road(j) == (true, true);
+        for ok in [&both as &dyn Fn(f32) -> bool, &road_only] {
+            if let Some(j) = self.nearest_allowed(ok, wanted, stops) {
+                return j;
             }
         }
         self.stop_jerk(x[VD], x[AD], self.jerk)
     }
 
-    /// The largest (`upper`) or smallest jerk in the box for which `ok` holds, `ok`
-    /// being monotone over the box; `None` if it holds nowhere.
-    fn bound(&self, ok: impl Fn(f32) -> bool, upper: bool) -> Option<f32> {
-        let (good_end, bad_end) = if upper {
-            (-self.jerk, self.jerk)
-        } else {
-            (self.jerk, -self.jerk)
-        };
-        if ok(bad_end) {
-            return Some(bad_end);
+    /// The allowed jerk nearest `wanted`: `wanted` itself if `ok` holds for it, else the
+    /// nearest of [`GRID`] points across the box and `extra` for which it holds, moved
+    /// toward `wanted` by bisection up to where it stops holding; `None` if it holds at
+    /// none of them. `ok` is taken to hold on an interval (not to be monotone).
+    fn nearest_allowed(
+        &self,
+        ok: &dyn Fn(f32) -> bool,
+        wanted: f32,
+        extra: [f32; 2],
+    ) -> Option<f32> {
+        if ok(wanted) {
+            return Some(wanted);
         }
-        if !ok(good_end) {
-            return None;
+        let mut points = [0.0f32; GRID + 2];
+        for (i, p) in points.iter_mut().take(GRID).enumerate() {
+            *p = -self.jerk + 2.0 * self.jerk * i as f32 / (GRID - 1) as f32;
         }
-        let (mut good, mut bad) = (good_end, bad_end);
+        points[GRID] = extra[0].clamp(-self.jerk, self.jerk);
+        points[GRID + 1] = extra[1].clamp(-self.jerk, self.jerk);
+        // Nearest first (insertion sort of a fixed array).
+        for i in 1..points.len() {
+            let mut k = i;
+            while k > 0 && (points[k] - wanted).abs() < (points[k - 1] - wanted).abs() {
+                points.swap(k, k - 1);
+                k -= 1;
+            }
+        }
+        let mut good = *points.iter().find(|&&j| ok(j))?;
+        let mut bad = wanted;
         for _ in 0..BISECTIONS {
             let mid = 0.5 * (good + bad);
             if ok(mid) {
@@ -861,6 +929,7 @@ impl Safety {
                 length: config.dynamics.car_length,
                 width: config.dynamics.car_width,
                 min_heading_speed: c.min_heading_speed,
+                heading_along_stop: c.heading_along_stop,
             },
             choice: Choice {
                 blameless_steps: libm::roundf(c.blameless_credit_s / derived.horizon.dt) as usize,

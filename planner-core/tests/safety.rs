@@ -209,6 +209,63 @@ fn a_slow_host_does_not_slide_sideways_in_any_plan() {
 }
 
 #[test]
+fn a_slow_host_at_the_edge_turning_back_keeps_its_rear_on_the_road() {
+    // A slow host 0.65-0.67 m right of the right lane's centre (its body within 0.3 m of
+    // the edge), a stopped car 10 m ahead in its lane, braking or pulling away, moving
+    // sideways a little either way: every published step keeps the whole body, at the
+    // heading of its velocity, on the road. The form before (`heading_along_stop`
+    // false) took the extent at the present heading only and its lateral projection
+    // assumed that steering away from an edge never brings the body closer to it; at
+    // 0.9 m/s and 1.6 m/s^2 of braking it steered back at the whole jerk bound and the
+    // rear corner went beyond the edge (`stopped_both_blocked` seeds 27, 35, 54, 85).
+    let mut worst = (f32::NEG_INFINITY, String::new());
+    let mut checked = 0;
+    for kind in PlannerKind::ALL {
+        let c = PlannerConfig {
+            planner: kind,
+            ..Default::default()
+        };
+        for d in [-4.30f32, -4.40, -4.43] {
+            for vs in [0.1f32, 0.4, 0.9, 1.9] {
+                for a_s in [-1.6f32, 0.0, 1.0] {
+                    for (vd, ad) in [(0.031f32, 0.26f32), (0.0, 0.25), (-0.01, 0.08), (0.02, 0.3)] {
+                        let mut host = vehicle(0, 350.0, d, vs);
+                        host.desired_speed = 22.0;
+                        host.state[VD] = vd;
+                        host.state[4] = a_s;
+                        host.state[5] = ad;
+                        // Already beyond the edge at its heading: the recovery test's.
+                        let x0 = host.state;
+                        if x0[D].abs() + half_width_with_heading(&x0, &c) > c.road.half_width() {
+                            continue;
+                        }
+                        checked += 1;
+                        let st = states(host, &[vehicle(1, 360.0, -3.75, 0.0)]);
+                        let (_, t) = plan(&c, &st);
+                        assert_well_formed(&t, &c);
+                        let off = worst_off_road(&t, &c);
+                        if off > worst.0 {
+                            worst = (
+                                off,
+                                format!("{kind:?} d {d} s' {vs} s'' {a_s} d' {vd} d'' {ad}"),
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    println!("worst: {} m ({}), {checked} starts", worst.0, worst.1);
+    assert!(checked >= 200, "only {checked} starts on the road");
+    assert!(
+        worst.0 <= 1e-3,
+        "the body reaches {} m beyond the edge: {}",
+        worst.0,
+        worst.1
+    );
+}
+
+#[test]
 fn a_stopped_car_ahead_is_never_run_into_by_any_planner() {
     // A car standing in the host's lane 100 m ahead, both other lanes blocked alongside:
     // whatever the planner wants, what is published stops behind it (at 25 m/s the host

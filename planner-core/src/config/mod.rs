@@ -709,6 +709,16 @@ serde_struct! {
         /// before: the deceleration released in time to stand still without any, about
         /// 1 m longer from 6 m/s^2.
         pub emergency_hold_brake: bool,
+        /// The lateral viability of C18 takes the body's extent at every step of its
+        /// lateral stop, at the heading of that step's velocity with the forward speed
+        /// carrying on the present braking, not the present extent throughout: a slow
+        /// host moving back toward its lane turns, its rear corner swings toward the
+        /// edge it moves away from, and braking turns it further for the same lateral
+        /// speed. false is the form before: in `stopped_both_blocked` the host, braking
+        /// from 1.9 to 1.0 m/s while it moved back at 0.2 m/s, turned to 12 degrees and
+        /// its rear corner went 0.02 m beyond the edge (0.3 m past the margin the check
+        /// kept; seeds 27 and 35).
+        pub heading_along_stop: bool,
     }
 }
 
@@ -734,6 +744,7 @@ impl Default for SafetyConfig {
             enforce_heading: true,
             heading_slack_mps: 0.05,
             emergency_hold_brake: true,
+            heading_along_stop: true,
         }
     }
 }
