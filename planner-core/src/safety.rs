@@ -181,6 +181,19 @@ struct Body {
 }
 
 impl Body {
+    /// Half extent across the road of the body at the heading of velocity `(vs, vd)`
+    /// (along the road below `min_heading_speed`), at least half the width: what
+    /// `half_extents(..).1` gives, with one square root and one division.
+    fn lateral_half(&self, vs: f32, vd: f32) -> f32 {
+        let hw = 0.5 * self.width;
+        let n2 = vs * vs + vd * vd;
+        if !(n2 > self.min_heading_speed * self.min_heading_speed) || !n2.is_finite() {
+            return hw;
+        }
+        let e = (0.5 * self.length * vd.abs() + hw * vs.abs()) / libm::sqrtf(n2);
+        e.max(hw)
+    }
+
     /// Half extents `(along s, along d)` of the axis-aligned box around the body at the
     /// heading of its velocity.
     fn half_extents(&self, x: &State) -> (f32, f32) {
@@ -290,22 +303,15 @@ impl Lateral {
     fn excursion(&self, x: &State, body: &Body, heading: bool) -> (f32, f32) {
         let (mut d, mut v, mut a) = (x[D], x[VD], x[AD]);
         let along = heading && body.heading_along_stop;
+        // Along the stop, a forward speed below the one at which the heading counts is
+        // taken as that speed: the host may pull away (or brake to a stand) with the
+        // lateral speed it has, and its heading then jumps to that of
+        // `(min_heading_speed, d')` (`stopped_both_blocked` seed 54: at rest, 0.11 m/s
+        // sideways from the noise, then pulling away: 12.5 degrees at 0.5 m/s).
+        let floor = if along { body.min_heading_speed } else { 0.0 };
         let half = |vs: f32, vd: f32| {
             if heading {
-                let mut y = *x;
-                // Along the stop, a forward speed below the one at which the heading
-                // counts is taken as that speed: the host may pull away (or brake to a
-                // stand) with the lateral speed it has, and its heading then jumps to
-                // that of `(min_heading_speed, d')` (`stopped_both_blocked` seed 54: at
-                // rest, 0.11 m/s sideways from the noise, then pulling away: 12.5
-                // degrees at 0.5 m/s).
-                y[VS] = if along {
-                    vs.max(body.min_heading_speed)
-                } else {
-                    vs
-                };
-                y[VD] = vd;
-                body.half_extents(&y).1.max(0.5 * body.width)
+                body.lateral_half(vs.max(floor), vd)
             } else {
                 0.5 * body.width
             }
