@@ -118,6 +118,9 @@ impl Commitment {
             return argmin(costs, valid).unwrap_or(host.lane);
         };
         let keep = self.target;
+        // The challenger survives this plan only if it is cheaper by the margin and has
+        // not yet been so for the persistence time.
+        let mut challenger = None;
         let chosen = if allowed(keep) && keep != best {
             let margin = c
                 .lane_switch_margin
@@ -132,24 +135,20 @@ impl Commitment {
                     Some((lane, since)) if lane == best => since,
                     _ => now,
                 };
-                self.challenger = Some((best, since));
                 // The first plan of a run has nothing to persist against: it decides.
                 if first || now.secs_since(since) >= c.lane_switch_persistence_s as f64 - 1e-6 {
                     best
                 } else {
+                    challenger = Some((best, since));
                     keep
                 }
             } else {
-                self.challenger = None;
                 keep
             }
         } else {
-            self.challenger = None;
             best
         };
-        if chosen != keep {
-            self.challenger = None;
-        }
+        self.challenger = challenger;
         if chosen != self.target {
             if self.changing() && chosen == self.origin {
                 // Aborted back to the origin lane.

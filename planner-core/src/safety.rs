@@ -66,6 +66,15 @@ pub enum SafetyVerdict {
 }
 
 impl SafetyVerdict {
+    /// Every verdict, in code order.
+    pub const ALL: [SafetyVerdict; 5] = [
+        Self::Unchecked,
+        Self::Verified,
+        Self::PreviousFailSafe,
+        Self::Emergency,
+        Self::NoSafeOption,
+    ];
+
     /// Decodes a wire code.
     pub const fn from_code(code: u32) -> Option<Self> {
         match code {
@@ -187,11 +196,12 @@ impl Body {
     fn lateral_half(&self, vs: f32, vd: f32) -> f32 {
         let hw = 0.5 * self.width;
         let n2 = vs * vs + vd * vd;
-        if !(n2 > self.min_heading_speed * self.min_heading_speed) || !n2.is_finite() {
-            return hw;
+        if n2.is_finite() && n2 > self.min_heading_speed * self.min_heading_speed {
+            let e = (0.5 * self.length * vd.abs() + hw * vs.abs()) / libm::sqrtf(n2);
+            e.max(hw)
+        } else {
+            hw
         }
-        let e = (0.5 * self.length * vd.abs() + hw * vs.abs()) / libm::sqrtf(n2);
-        e.max(hw)
     }
 
     /// Half extents `(along s, along d)` of the axis-aligned box around the body at the

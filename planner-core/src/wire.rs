@@ -204,6 +204,15 @@ pub enum StatusCode {
 }
 
 impl StatusCode {
+    /// Every status, in code order.
+    pub const ALL: [StatusCode; 5] = [
+        Self::Converged,
+        Self::IterationCap,
+        Self::Fallback,
+        Self::SafetyOverride,
+        Self::BudgetStop,
+    ];
+
     /// Decodes a wire code.
     pub const fn from_code(code: u32) -> Option<Self> {
         match code {

@@ -341,28 +341,16 @@ fn plan_fuzz_on_extreme_admitted_inputs() {
         .iter()
         .map(|k| (k.name().to_string(), stats.per_planner[*k as usize].into()))
         .collect();
-    let status: serde_json::Map<_, _> = [
-        "converged",
-        "iteration_cap",
-        "fallback",
-        "safety_override",
-        "budget_stop",
-    ]
-    .iter()
-    .zip(stats.status)
-    .map(|(n, c)| (n.to_string(), c.into()))
-    .collect();
-    let verdict: serde_json::Map<_, _> = [
-        "unchecked",
-        "verified",
-        "previous_fail_safe",
-        "emergency",
-        "no_safe_option",
-    ]
-    .iter()
-    .zip(stats.verdict)
-    .map(|(n, c)| (n.to_string(), c.into()))
-    .collect();
+    let status: serde_json::Map<_, _> = planner_core::wire::StatusCode::ALL
+        .iter()
+        .zip(stats.status)
+        .map(|(s, c)| (s.name().to_string(), c.into()))
+        .collect();
+    let verdict: serde_json::Map<_, _> = planner_core::safety::SafetyVerdict::ALL
+        .iter()
+        .zip(stats.verdict)
+        .map(|(v, c)| (v.name().to_string(), c.into()))
+        .collect();
     let fallback: serde_json::Map<_, _> = (1..8u32)
         .filter_map(|c| planner_core::wire::FallbackReason::from_code(c).map(|r| (r, c)))
         .map(|(r, c)| (r.name().to_string(), stats.fallback[c as usize].into()))

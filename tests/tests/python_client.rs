@@ -483,16 +483,10 @@ fn sumo_episode_is_driven_by_the_host_and_measured() {
     );
     let s = tests::read_json(&out.join("summary.json"));
     let counts = &s["planner_status_counts"];
-    let answered: u64 = [
-        "converged",
-        "iteration_cap",
-        "fallback",
-        "safety_override",
-        "budget_stop",
-    ]
-    .iter()
-    .map(|k| counts[k].as_u64().unwrap_or(0))
-    .sum();
+    let answered: u64 = planner_core::wire::StatusCode::ALL
+        .iter()
+        .map(|k| counts[k.name()].as_u64().unwrap_or(0))
+        .sum();
     assert_eq!(s["steps"], 101, "{s}");
     assert_eq!(answered, 100, "every sample answered: {s}");
     assert_eq!(counts["fallback"], 0, "{s}\n--- host ---\n{host_log}");
