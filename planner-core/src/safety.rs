@@ -184,8 +184,8 @@ struct Body {
     width: f32,
     /// Below this speed the heading is taken along the road.
     min_heading_speed: f32,
-    /// The extent of the lateral viability at the largest heading of the lateral stop
-    /// (`safety.heading_along_stop`, C18), not at the present one.
+    /// The lateral viability takes the body's extent at every step of the lateral stop
+    /// (`safety.heading_along_stop`, C18), not the present one throughout.
     heading_along_stop: bool,
 }
 
