@@ -639,12 +639,11 @@ impl Seen {
         self.status == Some(StatusCode::Fallback)
     }
 
-    /// A plan (converged or at the iteration cap).
+    /// A plan: anything a vehicle follows as one ([`StatusCode::is_plan`]: converged, at
+    /// the iteration cap, stopped by the budget or replaced by the safety check), not a
+    /// fallback and not an unknown status.
     pub fn is_plan(&self) -> bool {
-        matches!(
-            self.status,
-            Some(StatusCode::Converged | StatusCode::IterationCap)
-        )
+        self.status.is_some_and(StatusCode::is_plan)
     }
 }
 
