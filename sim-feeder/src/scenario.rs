@@ -61,6 +61,15 @@
 //!   { action = "desired_speed", at_s = 4.0, speed = 12.0 },
 //! ]
 //!
+//! [[vehicles]]                      # a replayed vehicle (traffic only): non-reactive, it
+//! id = 7                            # follows its rows whatever the others do ([`Replay`]);
+//! style = "cooperative"             # no s, d, lane, speed, accel or script then
+//! desired_speed = 24.0              # what the planner is told (its style's by default)
+//! trajectory = [                    # [t_s, s, d, s', d'], from t = 0, times increasing
+//!   [0.0, 250.0, 3.75, 24.0, 0.0],  # (`commonroad_bridge import` writes them)
+//!   [0.1, 252.4, 3.75, 24.0, 0.0],
+//! ]
+//!
 //! [random]                          # extra surrounding vehicles drawn from the run's seed
 //! vehicles = 40                     # how many (all vehicles together at most 64)
 //! s_min = 0.0                       # m
@@ -341,10 +350,10 @@ struct VehicleSpec {
     reaction_time: f32,
     #[serde(default = "half")]
     social_awareness: f32,
-    s: f32,
+    s: Option<f32>,
     d: Option<f32>,
     lane: Option<LaneRef>,
-    speed: f32,
+    speed: Option<f32>,
     #[serde(default)]
     accel: f32,
     desired_speed: Option<f32>,
@@ -352,6 +361,8 @@ struct VehicleSpec {
     lane_changes: bool,
     #[serde(default)]
     script: Vec<ActionSpec>,
+    /// `[t_s, s, d, s', d']` rows: a replayed vehicle ([`Replay`]).
+    trajectory: Option<Vec<[f64; 5]>>,
 }
 
 fn half() -> f32 {
@@ -479,6 +490,108 @@ impl Action {
     }
 }
 
+/// A replayed vehicle (non-reactive traffic, the CommonRoad benchmark convention): it
+/// moves along recorded `[t_s, s, d, s', d']` rows whatever the others do, without
+/// process noise. Between rows position and velocity are interpolated linearly in time
+/// and the accelerations are the slopes of the velocity (constant per interval); after
+/// the last row it goes on at that row's velocity. The first row is at t = 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Replay {
+    rows: Vec<[f64; 5]>,
+}
+
+impl Replay {
+    /// The state `[s, d, s', d', s'', d'']` at time `t` (s).
+    pub fn state_at(&self, t: f64) -> [f32; 6] {
+        let rows = &self.rows;
+        let last = rows[rows.len() - 1];
+        if t >= last[0] || rows.len() == 1 {
+            let dt = (t - last[0]).max(0.0);
+            return [
+                (last[1] + last[3] * dt) as f32,
+                (last[2] + last[4] * dt) as f32,
+                last[3] as f32,
+                last[4] as f32,
+                0.0,
+                0.0,
+            ];
+        }
+        // The interval [a, b] holding t (rows[0][0] = 0 <= t).
+        let j = rows.partition_point(|r| r[0] <= t).clamp(1, rows.len() - 1);
+        let (a, b) = (rows[j - 1], rows[j]);
+        let h = b[0] - a[0];
+        let w = ((t - a[0]) / h).clamp(0.0, 1.0);
+        let lerp = |i: usize| a[i] + w * (b[i] - a[i]);
+        [
+            lerp(1) as f32,
+            lerp(2) as f32,
+            lerp(3) as f32,
+            lerp(4) as f32,
+            ((b[3] - a[3]) / h) as f32,
+            ((b[4] - a[4]) / h) as f32,
+        ]
+    }
+
+    /// Checked rows of `vehicles[i].trajectory`: at least one, finite, the first at t = 0,
+    /// times increasing, the position on the road and the speed along it in
+    /// `[0, MAX_SPEED]`.
+    fn parse(
+        rows: &[[f64; 5]],
+        key: &str,
+        length_m: f32,
+        half_width: f32,
+    ) -> std::result::Result<Self, (String, String)> {
+        let bad = |j: usize, p: String| (format!("{key}[{j}]"), p);
+        if rows.is_empty() {
+            return Err((
+                key.to_string(),
+                "empty: give at least the row at t = 0".into(),
+            ));
+        }
+        for (j, r) in rows.iter().enumerate() {
+            if let Some(x) = r.iter().find(|x| !x.is_finite()) {
+                return Err(bad(j, format!("{x} is not a number")));
+            }
+            if j == 0 && r[0].abs() > 1e-9 {
+                return Err(bad(
+                    j,
+                    format!("the first row must be at t = 0, got {}", r[0]),
+                ));
+            }
+            if j > 0 && r[0] <= rows[j - 1][0] + 1e-6 {
+                return Err(bad(
+                    j,
+                    format!("t = {} does not come after t = {}", r[0], rows[j - 1][0]),
+                ));
+            }
+            if !(0.0..=f64::from(length_m)).contains(&r[1]) {
+                return Err(bad(
+                    j,
+                    format!("s = {} is not on the road [0, {length_m}] m", r[1]),
+                ));
+            }
+            if r[2].abs() > f64::from(half_width) {
+                return Err(bad(
+                    j,
+                    format!("d = {} is beyond the road's edges (+-{half_width} m)", r[2]),
+                ));
+            }
+            if !(0.0..=f64::from(MAX_SPEED)).contains(&r[3]) || r[4].abs() > 10.0 {
+                return Err(bad(
+                    j,
+                    format!(
+                        "velocity ({}, {}) m/s: s' must be in [0, {MAX_SPEED}], |d'| <= 10",
+                        r[3], r[4]
+                    ),
+                ));
+            }
+        }
+        Ok(Self {
+            rows: rows.to_vec(),
+        })
+    }
+}
+
 /// One vehicle at the start of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VehicleInit {
@@ -503,6 +616,8 @@ pub struct VehicleInit {
     pub lane_changes: bool,
     /// Scripted actions, `(step, action)`, in time order.
     pub script: Vec<(usize, Action)>,
+    /// A replayed vehicle's trajectory (it is then neither IDM's nor a planner's).
+    pub replay: Option<Replay>,
 }
 
 /// A checked scenario.
@@ -715,35 +830,80 @@ impl Scenario {
             {
                 return Err(bad(&key(k), format!("must be in [0, 1], got {x}")));
             }
-            if !(v.s.is_finite() && v.s >= 0.0 && v.s <= r.length_m) {
-                return Err(bad(
-                    &key("s"),
-                    format!("must be on the road, in [0, {}] m, got {}", r.length_m, v.s),
-                ));
-            }
-            let d = match (v.d, &v.lane) {
-                (Some(_), Some(_)) => {
-                    return Err(bad(&key("lane"), "give either d or lane, not both".into()));
+            let replay = match &v.trajectory {
+                None => None,
+                Some(rows) => {
+                    let given = [
+                        ("s", v.s.is_some()),
+                        ("d", v.d.is_some()),
+                        ("lane", v.lane.is_some()),
+                        ("speed", v.speed.is_some()),
+                        ("accel", v.accel != 0.0),
+                        ("script", !v.script.is_empty()),
+                    ];
+                    if let Some((k, _)) = given.iter().find(|(_, g)| *g) {
+                        return Err(bad(
+                            &key(k),
+                            "a replayed vehicle (`trajectory`) starts at its first row and \
+                             follows the rows: no s, d, lane, speed, accel or script"
+                                .into(),
+                        ));
+                    }
+                    if v.host {
+                        return Err(bad(
+                            &key("trajectory"),
+                            "the host is driven by the planner: no trajectory".into(),
+                        ));
+                    }
+                    let edge = road.half_width();
+                    Some(
+                        Replay::parse(rows, &key("trajectory"), r.length_m, edge)
+                            .map_err(|(k, p)| bad(&k, p))?,
+                    )
                 }
-                (Some(d), None) => d,
-                (None, Some(l)) => {
-                    road.lane_center(lane_index(l, &road).map_err(|p| bad(&key("lane"), p))?)
-                }
-                (None, None) => return Err(bad(&key("d"), "missing: give d (m) or lane".into())),
             };
-            let edge = road.half_width() - 0.9;
-            if !(d.is_finite() && d.abs() <= edge) {
-                return Err(bad(
-                    &key("d"),
-                    format!("the car must be on the road, |d| <= {edge} m, got {d}"),
-                ));
-            }
-            if !(v.speed.is_finite() && (0.0..=MAX_SPEED).contains(&v.speed)) {
-                return Err(bad(
-                    &key("speed"),
-                    format!("must be in [0, {MAX_SPEED}] m/s, got {}", v.speed),
-                ));
-            }
+            let (s0, d, speed) = if let Some(rp) = &replay {
+                let x = rp.state_at(0.0);
+                (x[0], x[1], x[2])
+            } else {
+                let s0 =
+                    v.s.ok_or_else(|| bad(&key("s"), "missing (m along the road)".into()))?;
+                if !(s0.is_finite() && s0 >= 0.0 && s0 <= r.length_m) {
+                    return Err(bad(
+                        &key("s"),
+                        format!("must be on the road, in [0, {}] m, got {s0}", r.length_m),
+                    ));
+                }
+                let d = match (v.d, &v.lane) {
+                    (Some(_), Some(_)) => {
+                        return Err(bad(&key("lane"), "give either d or lane, not both".into()));
+                    }
+                    (Some(d), None) => d,
+                    (None, Some(l)) => {
+                        road.lane_center(lane_index(l, &road).map_err(|p| bad(&key("lane"), p))?)
+                    }
+                    (None, None) => {
+                        return Err(bad(&key("d"), "missing: give d (m) or lane".into()));
+                    }
+                };
+                let edge = road.half_width() - 0.9;
+                if !(d.is_finite() && d.abs() <= edge) {
+                    return Err(bad(
+                        &key("d"),
+                        format!("the car must be on the road, |d| <= {edge} m, got {d}"),
+                    ));
+                }
+                let speed = v
+                    .speed
+                    .ok_or_else(|| bad(&key("speed"), "missing (m/s)".into()))?;
+                if !(speed.is_finite() && (0.0..=MAX_SPEED).contains(&speed)) {
+                    return Err(bad(
+                        &key("speed"),
+                        format!("must be in [0, {MAX_SPEED}] m/s, got {speed}"),
+                    ));
+                }
+                (s0, d, speed)
+            };
             if !(v.accel.is_finite() && (-6.0..=3.0).contains(&v.accel)) {
                 return Err(bad(
                     &key("accel"),
@@ -868,9 +1028,13 @@ impl Scenario {
                 } else {
                     desired
                 },
-                state: [v.s, d, v.speed, 0.0, v.accel, 0.0],
-                lane_changes: v.lane_changes,
+                state: match &replay {
+                    Some(rp) => rp.state_at(0.0),
+                    None => [s0, d, speed, 0.0, v.accel, 0.0],
+                },
+                lane_changes: v.lane_changes && replay.is_none(),
                 script,
+                replay,
             });
         }
         if vehicles.is_empty() {
@@ -1058,6 +1222,7 @@ impl Scenario {
                     state: [s, d, speed, 0.0, 0.0, 0.0],
                     lane_changes: true,
                     script: vec![],
+                    replay: None,
                 });
                 next_id += 1;
                 placed = true;
@@ -1321,5 +1486,73 @@ mod tests {
             e.contains("vehicles[0].desired_speed") && e.contains("traffic only"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_replayed_vehicle_follows_its_rows_and_goes_on_at_the_last_velocity() {
+        let base = "duration_s = 5.0\n[[vehicles]]\nid = 0\nhost = true\nstyle = \"cooperative\"\ns = 0.0\nlane = \"center\"\nspeed = 20.0\n";
+        let replayed = format!(
+            "{base}[[vehicles]]\nid = 1\nstyle = \"conservative\"\ntrajectory = [[0.0, 100.0, 0.0, 20.0, 0.0], [1.0, 121.0, 1.0, 22.0, 2.0]]\n"
+        );
+        let s = parse(&replayed).unwrap();
+        let v = &s.vehicles[1];
+        let r = v.replay.as_ref().expect("a replay");
+        assert_eq!(v.state, [100.0, 0.0, 20.0, 0.0, 2.0, 2.0]);
+        assert!(!v.lane_changes);
+        let mid = r.state_at(0.5);
+        assert!(
+            (mid[0] - 110.5).abs() < 1e-4 && (mid[1] - 0.5).abs() < 1e-6,
+            "{mid:?}"
+        );
+        assert_eq!(&mid[2..], &[21.0, 1.0, 2.0, 2.0]);
+        // After the last row: at its velocity, no acceleration.
+        assert_eq!(r.state_at(2.0), [143.0, 3.0, 22.0, 2.0, 0.0, 0.0]);
+        // Bad rows and keys that conflict with a replay are named.
+        let cases = [
+            (
+                "[[0.0, 100.0, 0.0, 20.0, 0.0], [1.0, 121.0, 1.0, 22.0, 2.0]]",
+                "s = 5.0\n",
+                "vehicles[1].s: a replayed vehicle",
+            ),
+            (
+                "[[0.5, 100.0, 0.0, 20.0, 0.0]]",
+                "",
+                "vehicles[1].trajectory[0]: the first row must be at t = 0",
+            ),
+            (
+                "[[0.0, 100.0, 0.0, 20.0, 0.0], [0.0, 101.0, 0.0, 20.0, 0.0]]",
+                "",
+                "vehicles[1].trajectory[1]: t = 0 does not come after",
+            ),
+            (
+                "[[0.0, 100.0, 9.0, 20.0, 0.0]]",
+                "",
+                "vehicles[1].trajectory[0]: d = 9 is beyond",
+            ),
+            (
+                "[[0.0, 100.0, 0.0, 45.0, 0.0]]",
+                "",
+                "vehicles[1].trajectory[0]: velocity (45, 0)",
+            ),
+            (
+                "[[0.0, 100.0, 0.0, nan, 0.0]]",
+                "",
+                "vehicles[1].trajectory[0]: NaN is not a number",
+            ),
+            ("[]", "", "vehicles[1].trajectory: empty"),
+        ];
+        for (rows, extra, want) in cases {
+            let text = format!(
+                "{base}[[vehicles]]\nid = 1\nstyle = \"conservative\"\n{extra}trajectory = {rows}\n"
+            );
+            let e = format!("{:#}", parse(&text).unwrap_err());
+            assert!(e.contains(want), "{want}: {e}");
+        }
+        let host = base.replace(
+            "s = 0.0\nlane = \"center\"\nspeed = 20.0\n",
+            "trajectory = [[0.0, 10.0, 0.0, 20.0, 0.0]]\n",
+        );
+        let e = format!("{:#}", parse(&host).unwrap_err());
+        assert!(e.contains("vehicles[0].trajectory: the host"), "{e}");
     }
 }

@@ -274,6 +274,7 @@ pub fn run<L: PlannerLink>(
                 Control::Idm if v.driver.lane_change.is_some() => "lane_change",
                 Control::Idm => "idm",
                 Control::Iupf => "iupf",
+                Control::Replay => "replay",
             };
             recorder.state_row(&StateRow {
                 step: k,

@@ -45,6 +45,8 @@ pub enum Control {
     Idm,
     /// The IUPF core, planning for this vehicle (`--traffic iupf`).
     Iupf,
+    /// Its recorded trajectory ([`crate::scenario::Replay`]): non-reactive.
+    Replay,
 }
 
 /// A lane change in progress.
@@ -141,6 +143,8 @@ pub struct World {
     process: ChaCha8Rng,
     sensor: ChaCha8Rng,
     events: Vec<WorldEvent>,
+    /// Steps advanced so far (the replayed vehicles' clock).
+    steps_done: usize,
 }
 
 impl World {
@@ -178,6 +182,8 @@ impl World {
                 );
                 let control = if v.host {
                     Control::Host
+                } else if v.replay.is_some() {
+                    Control::Replay
                 } else if iupf_traffic {
                     Control::Iupf
                 } else {
@@ -220,6 +226,7 @@ impl World {
             process: crate::seeds::rng(seed, crate::seeds::Stream::Process),
             sensor: crate::seeds::rng(seed, crate::seeds::Stream::Sensor),
             events: Vec::new(),
+            steps_done: 0,
         }
     }
 
@@ -279,7 +286,9 @@ impl World {
                 // IUPF traffic) the others see only the lateral motion.
                 let signal = match v.control {
                     Control::Idm => v.driver.lane_change.map(|c| c.to),
-                    Control::Host | Control::Iupf => traffic::lateral_intent(&v.state, &self.lanes),
+                    Control::Host | Control::Iupf | Control::Replay => {
+                        traffic::lateral_intent(&v.state, &self.lanes)
+                    }
                 };
                 TrafficAgent {
                     id: v.init.id,
@@ -460,12 +469,21 @@ impl World {
         }
     }
 
-    /// Advances every vehicle one step with `inputs` and process noise. A vehicle does not
+    /// Advances every vehicle one step with `inputs` and process noise (a replayed vehicle
+    /// to its recorded state at the new step's time, without either). A vehicle does not
     /// roll backwards: a speed below zero after the step is set to zero (with no
     /// deceleration left).
     pub fn advance(&mut self, inputs: &[[f32; 2]]) {
         let g = dynamics::noise_gain(self.dt);
+        self.steps_done += 1;
+        let t = self.steps_done as f64 * self.dt_ns as f64 * 1e-9;
         for (v, u) in self.vehicles.iter_mut().zip(inputs) {
+            if let Some(r) = &v.init.replay {
+                // Replayed: where its recording puts it, no noise (and no draw, so the
+                // other vehicles' noise does not depend on which ones are replayed).
+                v.state = r.state_at(t);
+                continue;
+            }
             let mut x = dynamics::step(&v.state, u, self.dt);
             if self.sigma_w > 0.0 {
                 for axis in 0..2 {

@@ -389,12 +389,28 @@ fn python_client_drives_the_host() {
 /// SUMO (the `eclipse-sumo` and `libsumo` wheels) in the client's venv, reused; a failed
 /// install skips (the wheels exist for few platforms), with pip's last line as reason.
 fn venv_with_sumo(python: &Path, work: &Path) -> Result<(), String> {
+    venv_with_packages(
+        python,
+        work,
+        "import libsumo, sumo",
+        &["eclipse-sumo", "libsumo"],
+    )
+}
+
+/// `packages` installed in the client's venv unless `imports` already runs there; `Err`
+/// with pip's last line when pip cannot install them.
+fn venv_with_packages(
+    python: &Path,
+    work: &Path,
+    imports: &str,
+    packages: &[&str],
+) -> Result<(), String> {
     let _one = VENV
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     let have = |p: &Path| {
         Command::new(p)
-            .args(["-c", "import libsumo, sumo"])
+            .args(["-c", imports])
             .current_dir(work)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -405,18 +421,12 @@ fn venv_with_sumo(python: &Path, work: &Path) -> Result<(), String> {
         return Ok(());
     }
     let mut c = Command::new(python);
-    c.args([
-        "-m",
-        "pip",
-        "install",
-        "--no-input",
-        "eclipse-sumo",
-        "libsumo",
-    ])
-    .env("PIP_RETRIES", "2")
-    .env("PIP_DEFAULT_TIMEOUT", "60")
-    .env("PIP_DISABLE_PIP_VERSION_CHECK", "1");
-    let r = run(c, work, "pip-install-sumo", Duration::from_secs(1200));
+    c.args(["-m", "pip", "install", "--no-input"])
+        .args(packages)
+        .env("PIP_RETRIES", "2")
+        .env("PIP_DEFAULT_TIMEOUT", "60")
+        .env("PIP_DISABLE_PIP_VERSION_CHECK", "1");
+    let r = run(c, work, "pip-install-extra", Duration::from_secs(1200));
     if r.ok() && have(python) {
         return Ok(());
     }
@@ -427,7 +437,8 @@ fn venv_with_sumo(python: &Path, work: &Path) -> Result<(), String> {
         .find(|l| !l.trim().is_empty())
         .unwrap_or("");
     Err(format!(
-        "pip could not install eclipse-sumo and libsumo: {}",
+        "pip could not install {}: {}",
+        packages.join(" and "),
         last.chars().take(240).collect::<String>()
     ))
 }
@@ -499,6 +510,195 @@ fn sumo_episode_is_driven_by_the_host_and_measured() {
     tests::sweep_prefix(&full);
     let _ = std::fs::remove_dir_all(&work);
     assert!(left.is_empty(), "left of the prefix: {left:?}");
+}
+
+/// The CommonRoad packages of the round trip (issue 14), pinned: the drivability checker
+/// 2025.4 does not import with commonroad-io 2026.1.
+const COMMONROAD: [&str; 2] = [
+    "commonroad-io==2024.3",
+    "commonroad-drivability-checker==2025.4.0",
+];
+
+/// A run of `sim-feeder` (its binary beside planner-host's), `what` in failures.
+fn feeder(bin: &Path, root: &Path, args: &[&str], work: &Path, what: &str) {
+    let mut c = Command::new(bin);
+    c.current_dir(root).args(args);
+    let r = run(c, work, what, Duration::from_secs(600));
+    assert!(r.ok(), "{}", r.describe(what));
+}
+
+/// Rewrites `states.csv` of `dir` row by row: `edit(header, fields)` may change a row's
+/// fields (the header names the columns).
+fn edit_states(dir: &Path, edit: impl Fn(&[&str], &mut Vec<String>)) {
+    let path = dir.join("states.csv");
+    let text = std::fs::read_to_string(&path).expect("states.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let mut out = header.join(",") + "\n";
+    for line in lines {
+        let mut f: Vec<String> = line.split(',').map(str::to_string).collect();
+        edit(&header, &mut f);
+        out += &(f.join(",") + "\n");
+    }
+    std::fs::write(&path, out).expect("states.csv written");
+}
+
+/// The CommonRoad round trip (issue 14): `commonroad_bridge export` writes a recording as
+/// a CommonRoad scenario and solution, and CommonRoad's own collision checker and road
+/// boundary (`commonroad_bridge check --summary`) agree with `summary.json` of the
+/// metrics, on three recordings: the paper's lane change as recorded (no contact, on the
+/// road), the same recording edited so that the host drifts over the left edge (off the
+/// road from one step on, with its heading) and so that the slow leader sits on the
+/// host's body for 11 steps (one contact), measured again by `sim-feeder metrics`; and a
+/// directory without `states.csv` is refused with an error that names the file.
+#[test]
+fn commonroad_round_trip_agrees_with_the_metrics() {
+    const CR_TEST: &str = "commonroad_round_trip";
+    let root = workspace_root();
+    let name = unique_prefix("cr");
+    let work = target_dir().join("python-client").join(&name);
+    std::fs::create_dir_all(&work).expect("work directory");
+    let python = match venv_with_client(&root, &work) {
+        Venv::Ready(p) => p,
+        Venv::Skipped(reason) => {
+            record_skip(CR_TEST, &reason);
+            let _ = std::fs::remove_dir_all(&work);
+            return;
+        }
+    };
+    let imports = "import commonroad_dc.pycrcc, commonroad.common.solution";
+    if let Err(reason) = venv_with_packages(&python, &work, imports, &COMMONROAD) {
+        record_skip(CR_TEST, &reason);
+        let _ = std::fs::remove_dir_all(&work);
+        return;
+    }
+    let (host_bin, _) = release_binaries(&root, &work);
+    let bin = host_bin.with_file_name("sim-feeder");
+    assert!(
+        bin.exists(),
+        "{}: build it with cargo build --release",
+        bin.display()
+    );
+    let bridge = |args: &[&str], what: &str| {
+        let mut c = Command::new(&python);
+        c.current_dir(&root)
+            .args(["-m", "iupf_client.commonroad_bridge"])
+            .args(args);
+        run(c, &work, what, Duration::from_secs(300))
+    };
+    let path = |p: &Path| p.to_str().expect("a UTF-8 path").to_string();
+    // Export and check one recording; returns summary.json's collisions and time off road.
+    let round_trip = |rec: &Path, what: &str| -> (u64, f64) {
+        let out = work.join(format!("{what}-cr"));
+        let r = bridge(
+            &["export", &path(rec), &path(&out)],
+            &format!("{what}-export"),
+        );
+        assert!(r.ok(), "{}", r.describe("commonroad_bridge export"));
+        let meta = tests::read_json(&out.join("export.json"));
+        let scen = out.join(meta["scenario"].as_str().expect("scenario"));
+        let sol = out.join(meta["solution"].as_str().expect("solution"));
+        let summary = rec.join("summary.json");
+        let r = bridge(
+            &[
+                "check",
+                &path(&scen),
+                &path(&sol),
+                "--summary",
+                &path(&summary),
+            ],
+            &format!("{what}-check"),
+        );
+        assert!(
+            r.ok(),
+            "{what}: CommonRoad disagrees with summary.json\n{}",
+            r.describe("commonroad_bridge check")
+        );
+        let s = tests::read_json(&summary);
+        (
+            s["collisions"].as_u64().expect("collisions"),
+            s["time_off_road_s"].as_f64().expect("time_off_road_s"),
+        )
+    };
+
+    let rec = work.join("lane_change");
+    let args = ["run", "lane_change", "--seed", "3", "--out", &path(&rec)];
+    feeder(&bin, &root, &args, &work, "sim-feeder-run");
+    assert_eq!(round_trip(&rec, "as-recorded"), (0, 0.0));
+
+    // The host drifts left from step 61 at 0.3 m/s more than it did, angled by it (about
+    // 3 m at the end, over the edge at 5.625 m), and vehicle 1 is put on the host's body
+    // (2 m ahead, 0.5 m to the side) at steps 100-110, whatever the run did.
+    let edited = work.join("edited");
+    copy_dir(&rec, &edited);
+    let _ = std::fs::remove_file(edited.join("summary.json"));
+    let host_at = std::cell::RefCell::new(std::collections::HashMap::new());
+    edit_states(&edited, |h, f| {
+        let col = |n: &str| h.iter().position(|c| *c == n).expect("a column");
+        let (step, id, role) = (col("step"), col("id"), col("role"));
+        let (s, d, vd) = (col("s"), col("d"), col("vd"));
+        let k: i64 = f[step].parse().expect("step");
+        let num = |f: &Vec<String>, i: usize| -> f64 { f[i].parse().expect("a number") };
+        if f[role] == "host" {
+            if k > 60 {
+                let shift = 0.03 * (k - 60) as f64;
+                f[d] = format!("{}", num(f, d) + shift);
+                f[vd] = format!("{}", num(f, vd) + 0.3);
+            }
+            host_at
+                .borrow_mut()
+                .insert(k, (num(f, s), num(f, d), f[vd].clone()));
+        } else if f[id] == "1" && (100..=110).contains(&k) {
+            let (hs, hd, hvd) = host_at
+                .borrow()
+                .get(&k)
+                .cloned()
+                .expect("the host's row comes first in each step");
+            f[s] = format!("{}", hs + 2.0);
+            f[d] = format!("{}", hd + 0.5);
+            f[vd] = hvd;
+        }
+    });
+    feeder(
+        &bin,
+        &root,
+        &["metrics", &path(&edited)],
+        &work,
+        "sim-feeder-metrics",
+    );
+    let (collisions, off_road) = round_trip(&edited, "edited");
+    assert_eq!(collisions, 1, "the edit puts vehicle 1 on the host once");
+    assert!(
+        off_road > 0.0 && off_road < 9.0,
+        "the edit takes the host over the edge after step 60: {off_road} s"
+    );
+
+    // A directory without states.csv: refused, the file named, nothing written.
+    let bare = work.join("bare");
+    std::fs::create_dir_all(&bare).expect("bare");
+    std::fs::copy(rec.join("run.json"), bare.join("run.json")).expect("run.json");
+    std::fs::copy(rec.join("scenario.toml"), bare.join("scenario.toml")).expect("toml");
+    let out = work.join("bare-cr");
+    let r = bridge(&["export", &path(&bare), &path(&out)], "bare-export");
+    assert_eq!(
+        r.status.and_then(|s| s.code()),
+        Some(2),
+        "{}",
+        r.describe("bare")
+    );
+    assert!(r.stderr.contains("states.csv: missing"), "{}", r.stderr);
+    assert!(!out.exists(), "nothing written for a refused recording");
+    let _ = std::fs::remove_dir_all(&work);
+}
+
+/// Copies the files of `from` (not its subdirectories) into a new `to`.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("copy target");
+    for e in std::fs::read_dir(from).expect("recording").flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).expect("copy");
+        }
+    }
 }
 
 #[test]

@@ -24,6 +24,7 @@ from .errors import (
     IpcError,
     IupfError,
     LayoutMismatchError,
+    RecordingError,
 )
 from .prefix import global_prefix, remove_leftovers
 from .states import Vehicle, build_states
@@ -44,6 +45,7 @@ __all__ = [
     "IpcError",
     "IupfError",
     "LayoutMismatchError",
+    "RecordingError",
     "global_prefix",
     "remove_leftovers",
     "Vehicle",

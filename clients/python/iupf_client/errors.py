@@ -26,6 +26,12 @@ class InvalidTypeError(InputError, TypeError):
     """A value of the wrong type (a string for a number, a float for an id, ...)."""
 
 
+class RecordingError(IupfError):
+    """A recording or an exported file that cannot be read or converted (missing file or
+    column, malformed line, unsupported content); the message starts with the file (and
+    line) and says what is wrong. Nothing is written for it."""
+
+
 class IpcError(IupfError):
     """Setting up or using an iceoryx2 port failed (the text says which and why)."""
 
