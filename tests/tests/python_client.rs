@@ -250,13 +250,17 @@ fn release_binaries(root: &Path, work: &Path) -> (PathBuf, PathBuf) {
         "planner-ipc",
         "--bin",
         "iupf-layout",
+        "-p",
+        "sim-feeder",
+        "--bin",
+        "sim-feeder",
     ]);
     c.arg("--target-dir").arg(target_dir());
     let r = run(c, work, "cargo-build", Duration::from_secs(1800));
     assert!(
         r.ok(),
         "{}",
-        r.describe("cargo build --release -p planner-host -p planner-ipc failed")
+        r.describe("cargo build --release -p planner-host -p planner-ipc -p sim-feeder failed")
     );
     let bin = target_dir().join("release");
     (bin.join("planner-host"), bin.join("iupf-layout"))
@@ -549,8 +553,11 @@ fn edit_states(dir: &Path, edit: impl Fn(&[&str], &mut Vec<String>)) {
 /// metrics, on three recordings: the paper's lane change as recorded (no contact, on the
 /// road), the same recording edited so that the host drifts over the left edge (off the
 /// road from one step on, with its heading) and so that the slow leader sits on the
-/// host's body for 11 steps (one contact), measured again by `sim-feeder metrics`; and a
-/// directory without `states.csv` is refused with an error that names the file.
+/// host's body for 11 steps (one contact), measured again by `sim-feeder metrics`. The
+/// way back: `commonroad_bridge import` makes the exported lane change a sim-feeder
+/// scenario again, whose traffic replays the recording (every traffic position within
+/// 1 mm of the recorded one, whatever the host does). A bent lanelet and a directory
+/// without `states.csv` are refused with errors that name them.
 #[test]
 fn commonroad_round_trip_agrees_with_the_metrics() {
     const CR_TEST: &str = "commonroad_round_trip";
@@ -672,6 +679,80 @@ fn commonroad_round_trip_agrees_with_the_metrics() {
         off_road > 0.0 && off_road < 9.0,
         "the edit takes the host over the edge after step 60: {off_road} s"
     );
+
+    // Import: the exported lane change back as a sim-feeder scenario, run: its traffic
+    // replays the recorded one (non-reactive), whatever the host does now.
+    let exported = work.join("as-recorded-cr");
+    let meta = tests::read_json(&exported.join("export.json"));
+    let xml = exported.join(meta["scenario"].as_str().expect("scenario"));
+    let toml = work.join("imported.toml");
+    let r = bridge(&["import", &path(&xml), &path(&toml)], "import");
+    assert!(r.ok(), "{}", r.describe("commonroad_bridge import"));
+    let replayed = work.join("replayed");
+    let args = [
+        "run",
+        &path(&toml),
+        "--seed",
+        "3",
+        "--out",
+        &path(&replayed),
+    ];
+    feeder(&bin, &root, &args, &work, "sim-feeder-run-imported");
+    let rows = |dir: &Path| -> Vec<(u64, u32, String, f64, f64)> {
+        let text = std::fs::read_to_string(dir.join("states.csv")).expect("states.csv");
+        let mut lines = text.lines();
+        let h: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let col = |n: &str| h.iter().position(|c| *c == n).expect("a column");
+        let (k, id, role, s, d) = (col("step"), col("id"), col("role"), col("s"), col("d"));
+        lines
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                let num = |i: usize| -> f64 { f[i].parse().expect("a number") };
+                (
+                    f[k].parse().expect("step"),
+                    f[id].parse().expect("id"),
+                    f[role].to_string(),
+                    num(s),
+                    num(d),
+                )
+            })
+            .collect()
+    };
+    let (before, after) = (rows(&rec), rows(&replayed));
+    assert_eq!(before.len(), after.len(), "every vehicle at every step");
+    // The export's road starts 100 m behind the rearmost position: s shifts by that.
+    let shift = before[0].3 - after[0].3;
+    let mut worst = 0.0f64;
+    for (a, b) in before.iter().zip(&after) {
+        assert_eq!((a.0, a.1 + 1000, &a.2), (b.0, b.1, &b.2), "the same rows");
+        if a.0 == 0 || a.2 == "traffic" {
+            worst = worst.max((a.3 - shift - b.3).abs()).max((a.4 - b.4).abs());
+        }
+    }
+    assert!(
+        worst < 1e-3,
+        "the start and the replayed traffic are where they were recorded: {worst} m off"
+    );
+    // A lanelet that is not straight (its first left vertex moved) is refused by name.
+    let text = std::fs::read_to_string(&xml).expect("the export");
+    let at = text.find("<y>").expect("a y") + 3;
+    let end = at + text[at..].find("</y>").expect("</y>");
+    let bent = work.join("bent.xml");
+    std::fs::write(&bent, format!("{}2.5{}", &text[..at], &text[end..])).expect("bent");
+    let out_toml = work.join("bent.toml");
+    let r = bridge(&["import", &path(&bent), &path(&out_toml)], "import-bent");
+    assert_eq!(
+        r.status.and_then(|s| s.code()),
+        Some(2),
+        "{}",
+        r.describe("bent")
+    );
+    assert!(
+        r.stderr.contains("lanelet 1 is not straight"),
+        "{}",
+        r.stderr
+    );
+    assert!(!out_toml.exists(), "nothing written for a refused scenario");
 
     // A directory without states.csv: refused, the file named, nothing written.
     let bare = work.join("bare");

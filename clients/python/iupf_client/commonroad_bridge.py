@@ -28,14 +28,35 @@ outer edges of the union of the lanelets), and returns the contact episodes (per
 obstacle, maximal runs of steps in contact) and the steps off the road, in the units of
 ``summary.json`` (``collisions``, ``time_off_road_s``) so that the two can be compared.
 
+:func:`import_scenario` goes the other way: a CommonRoad scenario on a straight
+multi-lane road (every lanelet straight and parallel to the x axis, all in the +x
+direction, 1 to 3 lanes of one width side by side; no intersection) becomes a
+``sim-feeder`` scenario whose host starts at the planning problem's initial state and
+whose other vehicles replay their recorded trajectories (non-reactive traffic, the
+CommonRoad benchmark convention; ``trajectory`` rows of ``configs/scenarios``). What it
+cannot represent is an error naming the lanelet, obstacle or problem: curved or
+slanted lanelets, intersections, lanes of different widths, more than 3 lanes or 63
+other vehicles, obstacles that appear after the first time step or drive toward -x,
+non-vehicle obstacles. The mapping: ``s = x - x0`` (x0 the road's start), ``d = y -
+y_mid`` (the middle of the outer edges), velocity ``(v cos(theta), v sin(theta))`` (or
+a point mass's ``velocity``, ``velocity_y``). A vehicle's rows end before it leaves the
+road (after its last row a replay goes on at that row's velocity); static obstacles of a
+vehicle type stand. Every vehicle is told to the planner as a cooperative driver whose
+desired speed is its mean recorded speed (the host: the goal's speed interval's middle,
+else its style's default); the process noise is 0; the host starts with no lateral
+speed or acceleration (the scenario format has none; the output says when that drops
+something).
+
 Needs ``pip install commonroad-io==2024.3 commonroad-drivability-checker==2025.4.0``
 (the checker does not import with commonroad-io 2026.1). From the command line::
 
     python -m iupf_client.commonroad_bridge export REC OUT
     python -m iupf_client.commonroad_bridge check OUT/<id>.xml OUT/<id>_solution.xml \\
         [--summary REC/summary.json]
+    python -m iupf_client.commonroad_bridge import SCENARIO.xml OUT.toml [--duration-s T]
 
-``check --summary`` exits 1 when CommonRoad disagrees with ``summary.json``.
+``check --summary`` exits 1 when CommonRoad disagrees with ``summary.json``; every
+command exits 2 on input it cannot use, with the file and what is wrong.
 """
 
 from __future__ import annotations
@@ -123,7 +144,8 @@ def read_recording(rec: str) -> Recording:
     except json.JSONDecodeError as e:
         raise RecordingError(f"{run_path}: not JSON: {e}") from e
     try:
-        dt = float(run["dt"])
+        # run.json carries the f32 step (0.10000000149011612): CommonRoad's is the intended one.
+        dt = round(float(run["dt"]), 9)
         name = str(run["scenario"])
     except (KeyError, TypeError, ValueError) as e:
         raise RecordingError(f"{run_path}: needs `dt` and `scenario`: {e}") from e
@@ -140,8 +162,8 @@ def read_recording(rec: str) -> Recording:
     resolved = os.path.join(rec, "planner_resolved.toml")
     if os.path.exists(resolved):
         dyn = _toml(resolved).get("dynamics", {})
-        length = float(dyn.get("car_length", length))
-        width = float(dyn.get("car_width", width))
+        length = round(float(dyn.get("car_length", length)), 6)
+        width = round(float(dyn.get("car_width", width)), 6)
     states = os.path.join(rec, "states.csv")
     if not os.path.exists(states):
         raise RecordingError(
@@ -467,6 +489,240 @@ def agrees(result: CheckResult, summary: dict) -> List[str]:
     return out
 
 
+#: Lateral tolerance of "straight and parallel to x", m.
+STRAIGHT_TOL_M = 0.01
+#: Obstacle types imported as vehicles.
+VEHICLE_TYPES = ("car", "truck", "bus", "motorcycle", "taxi", "priorityVehicle", "unknown")
+#: The planner's capacity, the host included (``planner_core::MAX_VEHICLES``).
+CAPACITY = 64
+#: The planner's step: the scenario's ``dt`` (replayed rows may be at any times).
+PLANNER_DT = 0.1
+
+
+@dataclass
+class Imported:
+    """What :func:`import_scenario` wrote and what it had to change."""
+
+    path: str
+    vehicles: int
+    duration_s: float
+    notes: List[str]
+
+
+def _road(scenario, where: str):
+    """``(x0, x1, y_right, lane_width, lanes)`` of a straight multi-lane road, or
+    :class:`RecordingError`."""
+    net = scenario.lanelet_network
+    if net.intersections:
+        raise RecordingError(f"{where}: {len(net.intersections)} intersection(s): only straight multi-lane roads are supported")
+    if not net.lanelets:
+        raise RecordingError(f"{where}: no lanelet")
+    bands: Dict[Tuple[float, float], List[Tuple[float, float]]] = {}
+    for lt in net.lanelets:
+        lid = lt.lanelet_id
+        for side, v in (("left", lt.left_vertices), ("right", lt.right_vertices), ("center", lt.center_vertices)):
+            if len(v) < 2:
+                raise RecordingError(f"{where}: lanelet {lid}: fewer than 2 {side} vertices")
+            if float(v[:, 1].max() - v[:, 1].min()) > STRAIGHT_TOL_M:
+                raise RecordingError(
+                    f"{where}: lanelet {lid} is not straight and parallel to the x axis (its {side} bound spans "
+                    f"{float(v[:, 1].max() - v[:, 1].min()):.3f} m in y): only straight roads along x are supported"
+                )
+            if not all(float(b - a) > 0.0 for a, b in zip(v[:-1, 0], v[1:, 0])):
+                raise RecordingError(f"{where}: lanelet {lid} does not run toward +x: only one direction of travel along +x is supported")
+        yl, yr = float(lt.left_vertices[0, 1]), float(lt.right_vertices[0, 1])
+        if yl <= yr:
+            raise RecordingError(f"{where}: lanelet {lid}: its left bound is not left of its right bound")
+        key = (round(yr, 2), round(yl, 2))
+        bands.setdefault(key, []).append((float(lt.center_vertices[0, 0]), float(lt.center_vertices[-1, 0]), yr, yl))
+    order = sorted(bands)
+    # The bounds of each lane: the mean over its lanelets (the keys are rounded to 1 cm).
+    bounds = [
+        (sum(b[2] for b in bands[k]) / len(bands[k]), sum(b[3] for b in bands[k]) / len(bands[k])) for k in order
+    ]
+    widths = [b[1] - b[0] for b in bounds]
+    if len(order) > 3:
+        raise RecordingError(f"{where}: {len(order)} lanes: the planner's grid has 1 to 3")
+    if max(widths) - min(widths) > 2 * STRAIGHT_TOL_M:
+        raise RecordingError(f"{where}: lanes of different widths {[round(w, 2) for w in widths]}: one width is supported")
+    for a, b in zip(bounds, bounds[1:]):
+        if abs(a[1] - b[0]) > 2 * STRAIGHT_TOL_M:
+            raise RecordingError(f"{where}: the lanes at y {a} and {b} are not side by side")
+    spans = []
+    for key in order:
+        segs = sorted(bands[key])
+        x0, x1 = segs[0][:2]
+        for a, b, _, _ in segs[1:]:
+            if a > x1 + 0.5:
+                raise RecordingError(f"{where}: the lane at y {key} has a gap from x = {x1:.1f} to {a:.1f} m")
+            x1 = max(x1, b)
+        spans.append((x0, x1))
+    x0 = max(a for a, _ in spans)
+    x1 = min(b for _, b in spans)
+    if x1 - x0 < 10.0:
+        raise RecordingError(f"{where}: the lanes overlap along x over {x1 - x0:.1f} m only")
+    width = sum(widths) / len(widths)
+    return x0, x1, bounds[0][0], width, len(order)
+
+
+def _velocity(state) -> Tuple[float, float]:
+    vx = getattr(state, "velocity", None)
+    vy = getattr(state, "velocity_y", None)
+    if vx is not None and vy is not None:
+        return float(vx), float(vy)
+    v = float(vx or 0.0)
+    th = float(getattr(state, "orientation", 0.0) or 0.0)
+    return v * math.cos(th), v * math.sin(th)
+
+
+def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None, name: Optional[str] = None) -> Imported:
+    """Writes the CommonRoad scenario ``xml`` (one planning problem) as the ``sim-feeder``
+    scenario ``out_toml``; :class:`RecordingError` for what it cannot represent."""
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.prediction.prediction import TrajectoryPrediction
+
+    try:
+        scenario, problems = CommonRoadFileReader(xml).open()
+    except Exception as e:
+        raise RecordingError(f"{xml}: not a CommonRoad scenario: {e}") from e
+    x0, x1, y_right, lane_width, lanes = _road(scenario, xml)
+    half = 0.5 * lanes * lane_width
+    y_mid = y_right + half
+    length = x1 - x0
+    dt = float(scenario.dt)
+    plist = list(problems.planning_problem_dict.values())
+    if len(plist) != 1:
+        raise RecordingError(f"{xml}: {len(plist)} planning problems: exactly one is supported (it becomes the host)")
+    problem = plist[0]
+    notes: List[str] = []
+    t0 = int(problem.initial_state.time_step)
+
+    def frenet(state, what: str) -> Tuple[float, float, float, float]:
+        x, y = (float(c) for c in state.position[:2]) if hasattr(state.position, "__len__") else (None, None)
+        if x is None:
+            raise RecordingError(f"{xml}: {what}: the position is a shape, not a point")
+        vs, vd = _velocity(state)
+        return x - x0, y - y_mid, vs, vd
+
+    hs, hd, hvs, hvd = frenet(problem.initial_state, f"planning problem {problem.planning_problem_id}")
+    if not (0.0 <= hs <= length and abs(hd) <= half - 0.9):
+        raise RecordingError(
+            f"{xml}: planning problem {problem.planning_problem_id}: the initial position is not on the road "
+            f"(s = {hs:.2f} of [0, {length:.1f}], d = {hd:.2f} of +-{half - 0.9:.2f} m)"
+        )
+    if hvs < 0.0 or hvs > 40.0:
+        raise RecordingError(f"{xml}: planning problem {problem.planning_problem_id}: speed along x {hvs:.2f} m/s is not in [0, 40]")
+    if abs(hvd) > 0.1:
+        notes.append(f"the host's lateral speed {hvd:.2f} m/s is dropped (sim-feeder starts the host with none)")
+    goal_end = None
+    desired_host = None
+    for gs in problem.goal.state_list:
+        ts = getattr(gs, "time_step", None)
+        if ts is not None:
+            end = getattr(ts, "end", ts)
+            goal_end = max(goal_end or 0, int(end))
+        vel = getattr(gs, "velocity", None)
+        if vel is not None and hasattr(vel, "start"):
+            desired_host = 0.5 * (float(vel.start) + float(vel.end))
+    vehicles = []
+    last_t = 0.0
+    for o in list(scenario.dynamic_obstacles) + list(scenario.static_obstacles):
+        oid = int(o.obstacle_id)
+        kind = o.obstacle_type.value
+        if kind not in VEHICLE_TYPES:
+            raise RecordingError(f"{xml}: obstacle {oid} is a {kind}: only vehicles ({', '.join(VEHICLE_TYPES)}) are supported")
+        init = o.initial_state
+        if int(init.time_step) != t0:
+            raise RecordingError(
+                f"{xml}: obstacle {oid} appears at time step {init.time_step}, the problem starts at {t0}: "
+                "sim-feeder's vehicles exist from the start"
+            )
+        states = [init]
+        pred = getattr(o, "prediction", None)
+        if isinstance(pred, TrajectoryPrediction):
+            states += list(pred.trajectory.state_list)
+        elif pred is not None:
+            raise RecordingError(f"{xml}: obstacle {oid}: a {type(pred).__name__} is not a trajectory to replay")
+        rows = []
+        for st in states:
+            s_, d_, vs, vd = frenet(st, f"obstacle {oid} at time step {st.time_step}")
+            if getattr(o, "prediction", None) is None and o in scenario.static_obstacles:
+                vs, vd = 0.0, 0.0
+            if vs < -0.05:
+                raise RecordingError(f"{xml}: obstacle {oid} at time step {st.time_step} drives toward -x ({vs:.2f} m/s)")
+            if not (0.0 <= s_ <= length and abs(d_) <= half):
+                if not rows:
+                    raise RecordingError(f"{xml}: obstacle {oid} does not start on the road (s = {s_:.2f}, d = {d_:.2f})")
+                notes.append(f"obstacle {oid}: rows from time step {st.time_step} on are off the road and dropped")
+                break
+            t = (int(st.time_step) - t0) * dt
+            rows.append([round(t, 9), s_, d_, max(vs, 0.0), vd])
+        last_t = max(last_t, rows[-1][0])
+        speeds = [r[3] for r in rows]
+        vehicles.append((oid, rows, max(sum(speeds) / len(speeds), 0.1)))
+    if len(vehicles) + 1 > CAPACITY:
+        raise RecordingError(f"{xml}: {len(vehicles)} obstacles and the host exceed the planner's capacity of {CAPACITY} vehicles")
+    host_id = int(problem.planning_problem_id)
+    if any(oid == host_id for oid, _, _ in vehicles):
+        host_id = max(oid for oid, _, _ in vehicles) + 1
+        notes.append(f"the host takes id {host_id} (the problem's id is an obstacle's)")
+    if duration_s is None:
+        duration_s = (goal_end - t0) * dt if goal_end is not None and goal_end > t0 else last_t
+    duration_s = round(float(duration_s), 6)
+    if not duration_s > 0.0:
+        raise RecordingError(f"{xml}: no duration (no goal time and no obstacle moves): give --duration-s")
+    title = name or os.path.splitext(os.path.basename(xml))[0]
+    f = lambda x: repr(float(x))  # noqa: E731
+    out = [
+        f"# Imported from the CommonRoad scenario {os.path.basename(xml)} ({scenario.scenario_id}) by",
+        "# iupf_client.commonroad_bridge: its other vehicles replay their recorded trajectories.",
+    ]
+    out += [f"#   note: {n}" for n in notes]
+    out += [
+        f"name = {json.dumps(title)}",
+        f"description = {json.dumps('CommonRoad ' + str(scenario.scenario_id) + ', replayed traffic')}",
+        f"duration_s = {f(duration_s)}",
+        f"dt = {f(PLANNER_DT)}",
+        "seed = 1",
+        "",
+        "[road]",
+        f"lanes = {lanes}",
+        f"lane_width = {f(round(lane_width, 4))}",
+        f"length_m = {f(round(length, 3))}",
+        "",
+        "[noise]",
+        "sigma_w = 0.0  # a replay is the recorded motion; the host without noise either",
+        "",
+        "[[vehicles]]",
+        f"id = {host_id}",
+        "host = true",
+        'style = "cooperative"',
+        f"s = {f(hs)}",
+        f"d = {f(hd)}",
+        f"speed = {f(hvs)}",
+    ]
+    acc = getattr(problem.initial_state, "acceleration", None)
+    if acc is not None and -6.0 <= float(acc) <= 3.0:
+        out.append(f"accel = {f(acc)}")
+    if desired_host is not None and 0.0 < desired_host <= 40.0:
+        out.append(f"desired_speed = {f(desired_host)}")
+    for oid, rows, desired in vehicles:
+        out += [
+            "",
+            "[[vehicles]]",
+            f"id = {oid}",
+            'style = "cooperative"',
+            f"desired_speed = {f(min(desired, 40.0))}  # its mean recorded speed",
+            "trajectory = [",
+        ]
+        out += ["  [" + ", ".join(f(v) for v in r) + "]," for r in rows]
+        out.append("]")
+    os.makedirs(os.path.dirname(os.path.abspath(out_toml)), exist_ok=True)
+    with open(out_toml, "w") as fh:
+        fh.write("\n".join(out) + "\n")
+    return Imported(path=out_toml, vehicles=len(vehicles) + 1, duration_s=duration_s, notes=notes)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m iupf_client.commonroad_bridge", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -477,11 +733,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     c.add_argument("scenario")
     c.add_argument("solution")
     c.add_argument("--summary", help="summary.json to compare with (exit 1 when they disagree)")
+    i = sub.add_parser("import", help="a CommonRoad scenario as a sim-feeder scenario with replayed traffic")
+    i.add_argument("scenario")
+    i.add_argument("out", help="the sim-feeder scenario (TOML) to write")
+    i.add_argument("--duration-s", type=float, help="default: the goal's last time step, else the last recorded state")
+    i.add_argument("--name", help="the scenario's name (default: the file's stem)")
     a = p.parse_args(argv)
     try:
         if a.cmd == "export":
             scen, sol = export(a.recording, a.out)
             print(f"written: {scen} {sol}")
+            return 0
+        if a.cmd == "import":
+            got = import_scenario(a.scenario, a.out, a.duration_s, a.name)
+            for n in got.notes:
+                print(f"note: {n}")
+            print(f"written: {got.path} ({got.vehicles} vehicles, {got.duration_s} s)")
             return 0
         result = check(a.scenario, a.solution)
         report = result.as_json()
