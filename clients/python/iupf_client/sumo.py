@@ -30,6 +30,8 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
+from .selection import select_within_capacity
+
 LENGTH = 4.8
 WIDTH = 1.8
 EGO = "ego"
@@ -179,7 +181,7 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
     prev: dict = {}
     rows = []
     plans = []
-    counts = {"plans": 0, "fallbacks": 0, "no_answer": 0, "dropped_over_capacity": 0}
+    counts = {"plans": 0, "fallbacks": 0, "no_answer": 0, "dropped_over_capacity": 0, "max_seen": 0}
     ego: Optional[list] = None
     plan = None
     for _ in range(warm):
@@ -195,11 +197,12 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         if ego is None or ep.baseline:
             ego = states[EGO]
         states[EGO] = ego
-        near = [v for v in states if v != EGO
+        seen = [(v, states[v]) for v in states if v != EGO
                 and -ep.window_behind_m <= states[v][0] - ego[0] <= ep.window_ahead_m]
-        near.sort(key=lambda v: abs(states[v][0] - ego[0]))
-        counts["dropped_over_capacity"] += max(0, len(near) - (CAPACITY - 1))
-        near = near[: CAPACITY - 1]
+        chosen = select_within_capacity(ego, seen, ep.lane_width, ep.lanes, CAPACITY)
+        counts["dropped_over_capacity"] += chosen.dropped
+        counts["max_seen"] = max(counts["max_seen"], len(seen))
+        near = chosen.kept
         for v in near:
             ids.setdefault(v, len(ids))
         control = "sumo" if ep.baseline else "planner"
