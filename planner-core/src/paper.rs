@@ -8,9 +8,11 @@
 //!   (s = 270 m, d = -3.75 m), which the host passes without changing lane.
 //!
 //! The slow vehicle's desired speed is its speed, 15 m/s (the paper's "reduced velocity":
-//! it stays slow); the others keep their style's desired speed.
+//! it stays slow); the others keep their style's desired speed of the default table, sent
+//! as such (0 on the wire would be estimated from their speed, C23); the host sends 0, its
+//! style's.
 
-use crate::config::RoadConfig;
+use crate::config::{RoadConfig, StyleTable};
 use crate::dynamics::FrenetState;
 use crate::wire::{LAYOUT_VERSION, StyleCode, VehicleStates, WireVehicle};
 use rand_core::RngCore;
@@ -33,7 +35,11 @@ fn vehicle(id: u32, style: StyleCode, s: f32, d: f32, v: f32) -> WireVehicle {
             StyleCode::Aggressive => 0.1,
             StyleCode::Cooperative => 0.8,
         },
-        desired_speed: 0.0,
+        desired_speed: if id == HOST_ID {
+            0.0
+        } else {
+            StyleTable::default().get(style).desired_speed
+        },
         state: [s, d, v, 0.0, 0.0, 0.0],
     }
 }

@@ -8,7 +8,7 @@
 
 use crate::MAX_VEHICLES;
 use crate::admission::RejectReason;
-use crate::config::PlannerConfig;
+use crate::config::{PlannerConfig, UnknownDesiredSpeed};
 use crate::dynamics::FrenetState;
 use crate::dynamics::{S, State, VS};
 use crate::styles::Behaviour;
@@ -326,9 +326,72 @@ fn off_road(v: &WireVehicle, config: &PlannerConfig) -> bool {
     beyond > config.validation.off_road_margin
 }
 
+/// Lanes the road may have (`RoadConfig::lanes` is 1..=3).
+const MAX_LANES: usize = 3;
+
+/// The median speed of each lane over the sample's vehicles on the road (C23; the mean of
+/// the two middle ones for an even count, 0 for an empty lane), m/s.
+fn lane_medians(vs: &[WireVehicle], config: &PlannerConfig) -> [f32; MAX_LANES] {
+    let mut out = [0.0f32; MAX_LANES];
+    let mut speeds = [0.0f32; MAX_VEHICLES];
+    for (lane, m) in out.iter_mut().enumerate() {
+        let mut n = 0;
+        for v in vs.iter().filter(|v| !off_road(v, config)) {
+            let x = FrenetState::of(v);
+            if config.road.lane_of(x.d) == lane && n < speeds.len() {
+                speeds[n] = x.vs.max(0.0);
+                n += 1;
+            }
+        }
+        let lane_speeds = &mut speeds[..n];
+        lane_speeds.sort_unstable_by(f32::total_cmp);
+        *m = match n {
+            0 => 0.0,
+            n if n % 2 == 1 => lane_speeds[n / 2],
+            n => 0.5 * (lane_speeds[n / 2 - 1] + lane_speeds[n / 2]),
+        };
+    }
+    out
+}
+
+/// The desired speed the planner takes for a vehicle (C23): the sample's when it gives
+/// one (> 0); for the host, or with `unknown_desired_speed = "style"`, 0 (its style's,
+/// resolved by [`Behaviour::of`]); otherwise the larger of its speed `v` and the median
+/// speed of its lane, at least [`UNKNOWN_DESIRED_SPEED_MIN`].
+fn desired_speed(
+    v: &WireVehicle,
+    speed: f32,
+    host: bool,
+    medians: &[f32; MAX_LANES],
+    config: &PlannerConfig,
+) -> f32 {
+    let given = v.desired_speed;
+    if (given > 0.0 && given.is_finite()) || host {
+        return given;
+    }
+    match config.styles.unknown_desired_speed {
+        UnknownDesiredSpeed::Style => 0.0,
+        UnknownDesiredSpeed::Observed => {
+            let lane = config.road.lane_of(FrenetState::of(v).d).min(MAX_LANES - 1);
+            speed.max(medians[lane]).max(UNKNOWN_DESIRED_SPEED_MIN)
+        }
+    }
+}
+
+/// The smallest estimated desired speed (a standing vehicle in a standing lane), m/s: 0
+/// would mean "the style's".
+pub const UNKNOWN_DESIRED_SPEED_MIN: f32 = 0.1;
+
 /// The agent of a validated vehicle at the plan's start time: speed clamped at 0, coasted from the
-/// sample's time with zero jerk and kept within the physical bounds, style decoded (C3).
-fn agent(v: &WireVehicle, tau: f32, config: &PlannerConfig) -> Agent {
+/// sample's time with zero jerk and kept within the physical bounds, style decoded (C3),
+/// desired speed given or estimated ([`desired_speed`], C23).
+fn agent(
+    v: &WireVehicle,
+    tau: f32,
+    host: bool,
+    medians: &[f32; MAX_LANES],
+    config: &PlannerConfig,
+) -> Agent {
     let mut x = v.state;
     x[VS] = x[VS].max(0.0); // small negatives from noise are clamped
     if tau > 0.0 {
@@ -361,7 +424,7 @@ fn agent(v: &WireVehicle, tau: f32, config: &PlannerConfig) -> Agent {
             v.aggressiveness,
             v.reaction_time,
             v.social_awareness,
-            v.desired_speed,
+            desired_speed(v, x[VS], host, medians, config),
             config.horizon.dt,
         ),
     }
@@ -377,7 +440,8 @@ fn build_scene(
 ) -> Scene {
     let vs = states.active();
     let tau = now.secs_since(states.header.sim_time()) as f32;
-    let host = agent(&vs[host_index], tau, config);
+    let medians = lane_medians(vs, config);
+    let host = agent(&vs[host_index], tau, true, &medians, config);
     let s0 = host.state[S] - config.grid.behind_m;
     let s1 = host.state[S] + config.grid.ahead_m;
     let mut scene = Scene {
@@ -396,7 +460,7 @@ fn build_scene(
             scene.off_road += 1;
             continue;
         }
-        let a = agent(v, tau, config);
+        let a = agent(v, tau, false, &medians, config);
         if a.state[S] < s0 || a.state[S] > s1 {
             scene.outside_window += 1;
         } else {
@@ -411,6 +475,48 @@ mod tests {
     use super::*;
     use crate::dynamics::D;
     use crate::paper;
+
+    #[test]
+    fn an_unknown_desired_speed_is_estimated_from_the_vehicle_and_its_lane() {
+        // C23: every desired speed 0 on the wire. The centre lane holds the host (22 m/s)
+        // and the slow leader (15): median 18.5; right 25 alone, left 30 alone.
+        let mut s = paper::lane_change();
+        for v in &mut s.vehicles[..4] {
+            v.desired_speed = 0.0;
+        }
+        let now = s.header.sim_time();
+        let desired = |s: &VehicleStates, c: &PlannerConfig| -> [f32; 4] {
+            let scene = validate(now, s, c).unwrap();
+            core::array::from_fn(|i| scene.agents[i].behaviour.desired_speed)
+        };
+        let mut c = PlannerConfig::default();
+        let t = c.styles;
+        // The host keeps its style's; the leader is held up: its lane's flow.
+        assert_eq!(
+            desired(&s, &c),
+            [t.cooperative.desired_speed, 18.5, 25.0, 30.0]
+        );
+        c.styles.unknown_desired_speed = UnknownDesiredSpeed::Style;
+        assert_eq!(
+            desired(&s, &c),
+            [
+                t.cooperative.desired_speed,
+                t.conservative.desired_speed,
+                t.aggressive.desired_speed,
+                t.aggressive.desired_speed,
+            ]
+        );
+        // A given desired speed is taken as given in both forms.
+        s.vehicles[1].desired_speed = 12.0;
+        assert_eq!(desired(&s, &c)[1], 12.0);
+        c.styles.unknown_desired_speed = UnknownDesiredSpeed::Observed;
+        assert_eq!(desired(&s, &c)[1], 12.0);
+        // A standing vehicle in a standing lane: the floor, not 0 ("the style's").
+        s.vehicles[1].desired_speed = 0.0;
+        s.vehicles[1].state[VS] = 0.0;
+        s.vehicles[0].state[VS] = 0.0;
+        assert_eq!(desired(&s, &c)[1], UNKNOWN_DESIRED_SPEED_MIN);
+    }
 
     #[test]
     fn the_host_comes_first_and_states_are_propagated_to_now() {

@@ -123,7 +123,9 @@ pub struct WireVehicle {
     pub reaction_time: f32,
     /// Continuous style parameter in [0, 1] (C3).
     pub social_awareness: f32,
-    /// Desired speed, m/s; 0 selects the style's default.
+    /// Desired speed, m/s; 0: not known. For the host, 0 selects its style's default; for
+    /// the others the planner estimates it from what it sees (C23:
+    /// `styles.unknown_desired_speed`).
     pub desired_speed: f32,
     /// Frenet state `[s, d, s', d', s'', d'']` (eq. 1), m, m/s, m/s^2.
     pub state: [f32; 6],

@@ -23,6 +23,8 @@
 //!
 //! [sensor]                          # Gaussian measurement noise on what the planner sees
 //! sigma_s = 0.0                     # m; also sigma_d, sigma_vs, sigma_vd, sigma_as, sigma_ad
+//! hide_desired_speeds = false       # true: 0 (unknown) is sent as the others' desired speed
+//!                                   # (the planner estimates it, C23; the world keeps it)
 //!
 //! [faults]                          # seeded, per published state sample
 //! drop = 0.0                        # probabilities in [0, 1]
@@ -174,6 +176,8 @@ struct NoiseSpec {
 #[derive(Debug, Deserialize, Default, Clone, Copy)]
 #[serde(deny_unknown_fields, default)]
 struct SensorSpec {
+    /// Send 0 (unknown, C23) as every vehicle's desired speed but the host's.
+    hide_desired_speeds: bool,
     sigma_s: f32,
     sigma_d: f32,
     sigma_vs: f32,
@@ -649,6 +653,9 @@ pub struct Scenario {
     pub sigma_w: f32,
     /// Sensor noise per state component.
     pub sensor_sigma: [f32; 6],
+    /// The others' desired speeds are not sent (0 on the wire: the planner estimates
+    /// them, C23); the world still drives with them.
+    pub hide_desired_speeds: bool,
     /// Faults.
     pub faults: FaultSpec,
     /// Termination.
@@ -1112,6 +1119,7 @@ impl Scenario {
             road_length_m: r.length_m,
             sigma_w: file.noise.sigma_w,
             sensor_sigma,
+            hide_desired_speeds: file.sensor.hide_desired_speeds,
             faults: file.faults,
             termination: file.termination,
             snapshot_steps,

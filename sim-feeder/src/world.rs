@@ -140,6 +140,7 @@ pub struct World {
     dt_ns: i64,
     sigma_w: f32,
     sensor_sigma: [f32; 6],
+    hide_desired_speeds: bool,
     process: ChaCha8Rng,
     sensor: ChaCha8Rng,
     events: Vec<WorldEvent>,
@@ -223,6 +224,7 @@ impl World {
             dt_ns: scenario.dt_ns,
             sigma_w: scenario.sigma_w,
             sensor_sigma: scenario.sensor_sigma,
+            hide_desired_speeds: scenario.hide_desired_speeds,
             process: crate::seeds::rng(seed, crate::seeds::Stream::Process),
             sensor: crate::seeds::rng(seed, crate::seeds::Stream::Sensor),
             events: Vec::new(),
@@ -252,7 +254,7 @@ impl World {
         s.header.flags = FLAG_LOCKSTEP;
         s.host_id = self.vehicles[self.host].init.id;
         let noisy = self.sensor_sigma.iter().any(|x| *x > 0.0);
-        for v in &self.vehicles {
+        for (i, v) in self.vehicles.iter().enumerate() {
             let mut x = v.state;
             if noisy {
                 for (i, sigma) in self.sensor_sigma.iter().enumerate() {
@@ -266,7 +268,11 @@ impl World {
                 aggressiveness: v.init.aggressiveness,
                 reaction_time: v.init.reaction_time,
                 social_awareness: v.init.social_awareness,
-                desired_speed: v.desired_speed,
+                desired_speed: if self.hide_desired_speeds && i != self.host {
+                    0.0
+                } else {
+                    v.desired_speed
+                },
                 state: x,
             };
             // Scenarios hold at most MAX_VEHICLES vehicles (checked when loading).

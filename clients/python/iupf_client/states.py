@@ -6,7 +6,8 @@ A vehicle is either a ``dict``::
      "style": "cooperative",                             # default
      "aggressiveness": 0.5, "reaction_time": 0.5,        # defaults, each in [0, 1]
      "social_awareness": 0.5,
-     "desired_speed": 0.0}                               # m/s, 0: the style's default
+     "desired_speed": 0.0}                               # m/s, 0: unknown (the host: its
+                                                         # style's; the others: estimated, C23)
 
 or a sequence (tuple, list, :class:`Vehicle`) in the order of the wire fields::
 

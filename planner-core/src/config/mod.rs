@@ -38,7 +38,7 @@ pub mod traffic;
 pub use baselines::{
     BaselineConfig, IbrConfig, LatticeConfig, MAX_DURATIONS, MAX_OFFSETS, MAX_SPEEDS,
 };
-pub use styles::{ContinuousMap, StyleParams, StyleTable};
+pub use styles::{ContinuousMap, StyleParams, StyleTable, UnknownDesiredSpeed};
 pub use traffic::{LateralParams, TrafficError, TrafficStyle, TrafficTable};
 
 macro_rules! serde_struct {

@@ -64,6 +64,19 @@ impl Default for ContinuousMap {
     }
 }
 
+/// What the planner assumes for another vehicle whose desired speed is not given (0 on
+/// the wire, C23).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize, serde::Serialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum UnknownDesiredSpeed {
+    /// C23: estimated from what is seen: the larger of its own speed and the median
+    /// speed of its lane (a car held up by a slower one wants at least its lane's flow).
+    Observed,
+    /// The form before: its style's desired speed (27 / 33 / 30 m/s), whatever it drives.
+    Style,
+}
+
 serde_struct! {
     /// One [`StyleParams`] per discrete style and the continuous map.
     pub struct StyleTable {
@@ -75,6 +88,9 @@ serde_struct! {
         pub cooperative: StyleParams,
         /// C3 map.
         pub continuous: ContinuousMap,
+        /// Another vehicle's desired speed when the sample gives 0 (C23; the host's 0 is
+        /// always its style's).
+        pub unknown_desired_speed: UnknownDesiredSpeed,
     }
 }
 
@@ -115,6 +131,7 @@ impl Default for StyleTable {
                 desired_speed: 30.0,
             },
             continuous: ContinuousMap::default(),
+            unknown_desired_speed: UnknownDesiredSpeed::Observed,
         }
     }
 }
