@@ -139,22 +139,33 @@ fn main() {
     let mut json = false;
     let mut worst_case = true;
     let mut trace = false;
+    const USAGE: &str = "usage: cycle [--cycles N (1..=100000)] [--vehicles 4,8,16,32,64 (each 1..=64)] [--json] [--no-worst] [--trace]";
+    let fail = |what: String| -> ! {
+        eprintln!("cycle: {what}\n{USAGE}");
+        std::process::exit(2)
+    };
     let mut i = 1;
     while i < args.len() {
         match args[i].as_str() {
             "--cycles" => {
-                cycles = args
-                    .get(i + 1)
-                    .and_then(|v| v.parse().ok())
-                    .expect("--cycles N");
+                let v = args.get(i + 1).map(String::as_str).unwrap_or("");
+                cycles = match v.parse::<usize>() {
+                    Ok(n) if (1..=100_000).contains(&n) => n,
+                    _ => fail(format!("--cycles {v:?}: need a whole number in 1..=100000")),
+                };
                 i += 1;
             }
             "--vehicles" => {
-                counts = args
-                    .get(i + 1)
-                    .expect("--vehicles list")
+                let v = args.get(i + 1).map(String::as_str).unwrap_or("");
+                counts = v
                     .split(',')
-                    .map(|v| v.parse().expect("vehicle count"))
+                    .map(|c| match c.trim().parse::<usize>() {
+                        Ok(n) if (1..=planner_core::MAX_VEHICLES).contains(&n) => n,
+                        _ => fail(format!(
+                            "--vehicles {v:?}: {c:?} is not a vehicle count in 1..={}",
+                            planner_core::MAX_VEHICLES
+                        )),
+                    })
                     .collect();
                 i += 1;
             }
@@ -162,7 +173,11 @@ fn main() {
             "--no-worst" => worst_case = false,
             "--trace" => trace = true,
             "--bench" => {}
-            other => panic!("unknown argument {other}"),
+            "-h" | "--help" => {
+                println!("{USAGE}");
+                return;
+            }
+            other => fail(format!("unknown argument {other:?}")),
         }
         i += 1;
     }

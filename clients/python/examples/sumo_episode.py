@@ -40,6 +40,8 @@ def parse_args(argv):
     p.add_argument("--duration-s", type=float, default=60.0, help="after the warm-up (default 60)")
     p.add_argument("--warmup-s", type=float, default=10.0, help="SUMO drives the ego first (default 10)")
     p.add_argument("--baseline", action="store_true", help="SUMO's driver keeps the ego")
+    p.add_argument("--hide-desired-speeds", action="store_true",
+                   help="send 0 (unknown) as the others' desired speeds: the planner estimates them (C23)")
     p.add_argument("--host-binary", default="target/release/planner-host")
     p.add_argument("--host-config", default="configs/host.toml")
     p.add_argument("--sim-feeder", default=None, help="sim-feeder binary: writes summary.json")
@@ -70,7 +72,7 @@ def sweep(prefix_name):
 def main(argv=None):
     a = parse_args(argv)
     ep = Episode(out=a.out, seed=a.seed, density=a.density, duration_s=a.duration_s,
-                 warmup_s=a.warmup_s, baseline=a.baseline)
+                 warmup_s=a.warmup_s, baseline=a.baseline, hide_desired_speeds=a.hide_desired_speeds)
     if a.baseline:
         counts = run_episode(ep)
     else:

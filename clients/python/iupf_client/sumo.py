@@ -56,6 +56,8 @@ class Episode:
     window_ahead_m: float = 250.0
     baseline: bool = False
     answer_timeout_s: float = 5.0
+    #: Send 0 (unknown) as the others' desired speed: the planner estimates it (C23).
+    hide_desired_speeds: bool = False
 
 
 def sumo_binary(name: str) -> str:
@@ -210,7 +212,8 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         if not ep.baseline and k < steps:
             vehicles = [{"id": 0, "state": ego}] + [
                 {"id": ids[v], "state": states[v],
-                 "desired_speed": min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v))}
+                 "desired_speed": 0.0 if ep.hide_desired_speeds
+                 else min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v))}
                 for v in near]
             seq = planner.publish_states(vehicles, host_id=0, sim_time_ns=t_ns, lockstep=True)
             answer = None
