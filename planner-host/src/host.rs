@@ -526,10 +526,28 @@ impl Host {
                 }
                 _ => timeout,
             };
+            // In the spin window the subscriber itself is polled first: a sample is there
+            // as soon as the feeder's send returns, before its notification has gone
+            // through the kernel (the notification is drained with the cycle).
+            if wait_for.is_zero() && matches!(self.states.has_samples(), Ok(true)) {
+                let woke = monotonic_ns();
+                let _ = listener.drain();
+                self.cycle(None, woke);
+                expected_ns = self.last_publish_seen_ns.map(|p| p + self.period_ns);
+                if self.cycle_limit_reached() {
+                    break;
+                }
+                continue;
+            }
+            let mut deadline_missed = false;
             let r = waitset.wait_and_process_once_with_timeout(
                 |id| {
-                    if id.has_event_from(&guard) || id.has_missed_deadline(&guard) {
+                    if id.has_event_from(&guard) {
                         fired = true;
+                    }
+                    if id.has_missed_deadline(&guard) {
+                        fired = true;
+                        deadline_missed = true;
                     }
                     CallbackProgression::Continue
                 },
@@ -541,6 +559,12 @@ impl Host {
                 continue;
             }
             if !fired || self.stop_requested() {
+                continue;
+            }
+            // A notification whose sample a spin already took: nothing to do (a missed
+            // deadline still runs the cycle, which judges staleness).
+            if !deadline_missed && matches!(self.states.has_samples(), Ok(false)) {
+                let _ = listener.drain();
                 continue;
             }
             let woke = monotonic_ns();

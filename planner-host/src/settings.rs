@@ -88,10 +88,12 @@ pub struct LoopSettings {
     /// Stop after this many cycles; 0 runs until SIGINT/SIGTERM. Range: 0..=100000000
     /// (over a day at 1 ms).
     pub cycles: u64,
-    /// Triggered mode: poll the WaitSet without blocking from this long before the next
-    /// sample's expected arrival (the last arrival plus one period) until it arrives or as
-    /// long after, so that the wake-up does not pay the cross-core futex latency; 0 always
-    /// blocks. Costs about 2 * spin_us of CPU per period. Range: 0..=10000.
+    /// Triggered mode: from this long before the next sample's expected arrival (the last
+    /// arrival plus one period) until it arrives or as long after, poll the subscriber
+    /// itself and the WaitSet without blocking, so that the wake-up pays neither the
+    /// notification's trip through the kernel nor the cross-core wake-up (about 30 us of
+    /// the median IPC latency here, docs/measurements.md); 0 always blocks. Costs about
+    /// 2 * spin_us of CPU per period. Range: 0..=10000.
     pub spin_us: u64,
 }
 
