@@ -6,7 +6,9 @@ continuous lane changes of ``--lanechange.duration``), lets SUMO drive the ego f
 warm-up and then hands it to ``planner-host``: every step it sends the ego and the
 vehicles around it, waits for the answer to that very sample (lockstep), moves the ego to
 the planned state of the next step (``moveToXY``) and advances SUMO by one step. With
-``baseline=True`` SUMO keeps driving the ego on the same seed: the comparison.
+``baseline=True`` SUMO keeps driving the ego on the same seed: the comparison. The ego is
+sent with the desired speed SUMO's driver of it has (the lane's limit times its speed
+factor), so that both drivers of the comparison want the same speed.
 
 Frenet coordinates: the road runs along +x; ``s`` is the body centre along the road
 (SUMO reports the front bumper: ``s = x_front - length / 2``), ``d`` the lateral offset
@@ -110,6 +112,10 @@ def place_traffic(ep: Episode, sim, depart_speed: str = "20") -> None:
     sim.vehicletype.setMinGap("car", 2.5)
     sim.vehicletype.copy("car", "egocar")
     sim.route.add("r", ["road"])
+    # The ego first: in dense traffic SUMO leaves some cars waiting for a gap, and the ego
+    # must be on the road when the warm-up ends.
+    sim.vehicle.add(EGO, "r", typeID="egocar", depart="0", departPos=f"{ep.ego_start_m:.2f}",
+                    departLane=str(ep.lanes // 2), departSpeed=depart_speed)
     spacing = 1000.0 / ep.density
     n = 0
     for lane in range(ep.lanes):
@@ -122,8 +128,6 @@ def place_traffic(ep: Episode, sim, depart_speed: str = "20") -> None:
                 sim.vehicle.setSpeedFactor(vid, max(0.6, rng.gauss(1.0, 0.1)))
                 n += 1
             x += spacing * rng.uniform(0.7, 1.3)
-    sim.vehicle.add(EGO, "r", typeID="egocar", depart="0", departPos=f"{ep.ego_start_m:.2f}",
-                    departLane=str(ep.lanes // 2), departSpeed=depart_speed)
 
 
 class Frenet:
@@ -190,6 +194,9 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         sim.simulationStep()
     for vid in sim.vehicle.getIDList():
         prev[vid] = _vehicle_state(sim, vid, frenet, {}, ep.dt)
+    ego_desired = 0.0
+    if EGO in prev:
+        ego_desired = min(40.0, sim.vehicle.getAllowedSpeed(EGO) * sim.vehicle.getSpeedFactor(EGO))
     t0_ns = 0
     for k in range(steps + 1):
         t_ns = t0_ns + k * int(round(ep.dt * 1e9))
@@ -197,6 +204,11 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         for vid in sim.vehicle.getIDList():
             states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt)
         if ego is None or ep.baseline:
+            if EGO not in states:
+                raise RuntimeError(
+                    f"SUMO has not inserted the ego by step {k} after the warm-up "
+                    f"({ep.warmup_s} s, {ep.density:g} vehicles/km/lane): no gap at {ep.ego_start_m} m"
+                )
             ego = states[EGO]
         states[EGO] = ego
         seen = [(v, states[v]) for v in states if v != EGO
@@ -210,7 +222,9 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         control = "sumo" if ep.baseline else "planner"
         jerk = ("", "")
         if not ep.baseline and k < steps:
-            vehicles = [{"id": 0, "state": ego}] + [
+            # The ego wants what SUMO's driver of it wants (its lane's limit times its
+            # speed factor), so that the two drivers of the comparison share a goal.
+            vehicles = [{"id": 0, "state": ego, "desired_speed": ego_desired}] + [
                 {"id": ids[v], "state": states[v],
                  "desired_speed": 0.0 if ep.hide_desired_speeds
                  else min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v))}
