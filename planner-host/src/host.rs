@@ -512,6 +512,10 @@ impl Host {
         // polled with a zero timeout instead of blocking (the wake-up through the kernel
         // costs about 100 us across cores on this kind of machine).
         let mut expected_ns: Option<u64> = None;
+        // The expectation the subscriber was last polled for: one fast path per expected
+        // sample, so that a sample the cycle could not take (a receive error) does not
+        // run cycle after cycle; a second sample in the window comes through the WaitSet.
+        let mut spun_for: Option<u64> = None;
         while !self.stop_requested() {
             let mut fired = false;
             let now = monotonic_ns();
@@ -529,7 +533,11 @@ impl Host {
             // In the spin window the subscriber itself is polled first: a sample is there
             // as soon as the feeder's send returns, before its notification has gone
             // through the kernel (the notification is drained with the cycle).
-            if wait_for.is_zero() && matches!(self.states.has_samples(), Ok(true)) {
+            if wait_for.is_zero()
+                && spun_for != expected_ns
+                && matches!(self.states.has_samples(), Ok(true))
+            {
+                spun_for = expected_ns;
                 let woke = monotonic_ns();
                 let _ = listener.drain();
                 self.cycle(None, woke);
