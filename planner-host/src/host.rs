@@ -508,16 +508,15 @@ impl Host {
             .map_err(|e| HostError::ipc(&prefix, WaitSetError::Attach(e)))?;
         // Bounded waits, so that a stop request is seen within 200 ms.
         let timeout = deadline.min(Duration::from_millis(200));
-        // Spin-then-block: near the expected arrival of the next sample the WaitSet is
-        // polled with a zero timeout instead of blocking (the wake-up through the kernel
-        // costs about 100 us across cores on this kind of machine).
+        // Spin-then-block: near the expected arrival of the next sample the subscriber and
+        // the WaitSet are polled with a zero timeout instead of blocking (the wake-up
+        // through the kernel costs about 100 us across cores on this kind of machine).
         let mut expected_ns: Option<u64> = None;
         // The expectation the subscriber was last polled for: one fast path per expected
         // sample, so that a sample the cycle could not take (a receive error) does not
         // run cycle after cycle; a second sample in the window comes through the WaitSet.
         let mut spun_for: Option<u64> = None;
         while !self.stop_requested() {
-            let mut fired = false;
             let now = monotonic_ns();
             let wait_for = match expected_ns {
                 Some(e)
@@ -533,47 +532,41 @@ impl Host {
             // In the spin window the subscriber itself is polled first: a sample is there
             // as soon as the feeder's send returns, before its notification has gone
             // through the kernel (the notification is drained with the cycle).
-            if wait_for.is_zero()
+            let spun = wait_for.is_zero()
                 && spun_for != expected_ns
-                && matches!(self.states.has_samples(), Ok(true))
-            {
+                && matches!(self.states.has_samples(), Ok(true));
+            if spun {
                 spun_for = expected_ns;
-                let woke = monotonic_ns();
-                let _ = listener.drain();
-                self.cycle(None, woke);
-                expected_ns = self.last_publish_seen_ns.map(|p| p + self.period_ns);
-                if self.cycle_limit_reached() {
-                    break;
+            } else {
+                let mut fired = false;
+                let mut deadline_missed = false;
+                let r = waitset.wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_event_from(&guard) {
+                            fired = true;
+                        }
+                        if id.has_missed_deadline(&guard) {
+                            fired = true;
+                            deadline_missed = true;
+                        }
+                        CallbackProgression::Continue
+                    },
+                    wait_for,
+                );
+                if r.is_err() {
+                    log::error!("WaitSet wait failed; retrying after one period");
+                    sleep_until(monotonic_ns() + self.period_ns);
+                    continue;
                 }
-                continue;
-            }
-            let mut deadline_missed = false;
-            let r = waitset.wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&guard) {
-                        fired = true;
-                    }
-                    if id.has_missed_deadline(&guard) {
-                        fired = true;
-                        deadline_missed = true;
-                    }
-                    CallbackProgression::Continue
-                },
-                wait_for,
-            );
-            if r.is_err() {
-                log::error!("WaitSet wait failed; retrying after one period");
-                sleep_until(monotonic_ns() + self.period_ns);
-                continue;
-            }
-            if !fired || self.stop_requested() {
-                continue;
-            }
-            // A notification whose sample a spin already took: nothing to do (a missed
-            // deadline still runs the cycle, which judges staleness).
-            if !deadline_missed && matches!(self.states.has_samples(), Ok(false)) {
-                let _ = listener.drain();
-                continue;
+                if !fired || self.stop_requested() {
+                    continue;
+                }
+                // A notification whose sample a spin already took: nothing to do (a
+                // missed deadline still runs the cycle, which judges staleness).
+                if !deadline_missed && matches!(self.states.has_samples(), Ok(false)) {
+                    let _ = listener.drain();
+                    continue;
+                }
             }
             let woke = monotonic_ns();
             let _ = listener.drain();
