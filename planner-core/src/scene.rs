@@ -332,26 +332,26 @@ const MAX_LANES: usize = 3;
 /// The median speed of each lane over the sample's vehicles on the road (C23; the mean of
 /// the two middle ones for an even count, 0 for an empty lane), m/s.
 fn lane_medians(vs: &[WireVehicle], config: &PlannerConfig) -> [f32; MAX_LANES] {
-    let mut out = [0.0f32; MAX_LANES];
-    let mut speeds = [0.0f32; MAX_VEHICLES];
-    for (lane, m) in out.iter_mut().enumerate() {
-        let mut n = 0;
-        for v in vs.iter().filter(|v| !off_road(v, config)) {
-            let x = FrenetState::of(v);
-            if config.road.lane_of(x.d) == lane && n < speeds.len() {
-                speeds[n] = x.vs.max(0.0);
-                n += 1;
-            }
+    // One pass: each vehicle's speed into its lane's bucket.
+    let mut speeds = [[0.0f32; MAX_VEHICLES]; MAX_LANES];
+    let mut n = [0usize; MAX_LANES];
+    for v in vs.iter().filter(|v| !off_road(v, config)) {
+        let x = FrenetState::of(v);
+        let lane = config.road.lane_of(x.d).min(MAX_LANES - 1);
+        if let Some(slot) = speeds[lane].get_mut(n[lane]) {
+            *slot = x.vs.max(0.0);
+            n[lane] += 1;
         }
-        let lane_speeds = &mut speeds[..n];
-        lane_speeds.sort_unstable_by(f32::total_cmp);
-        *m = match n {
-            0 => 0.0,
-            n if n % 2 == 1 => lane_speeds[n / 2],
-            n => 0.5 * (lane_speeds[n / 2 - 1] + lane_speeds[n / 2]),
-        };
     }
-    out
+    core::array::from_fn(|lane| {
+        let lane_speeds = &mut speeds[lane][..n[lane]];
+        lane_speeds.sort_unstable_by(f32::total_cmp);
+        match lane_speeds.len() {
+            0 => 0.0,
+            k if k % 2 == 1 => lane_speeds[k / 2],
+            k => 0.5 * (lane_speeds[k / 2 - 1] + lane_speeds[k / 2]),
+        }
+    })
 }
 
 /// The desired speed the planner takes for a vehicle (C23): the sample's when it gives

@@ -1478,9 +1478,12 @@ mod tests {
         assert_eq!(lane_name(0, 1), "center");
     }
 
+    /// A 5 s scenario with the host alone, at s = 0 in the centre lane (tests add vehicles).
+    const HOST_ONLY: &str = "duration_s = 5.0\n[[vehicles]]\nid = 0\nhost = true\nstyle = \"cooperative\"\ns = 0.0\nlane = \"center\"\nspeed = 20.0\n";
+
     #[test]
     fn desired_speed_zero_makes_a_standing_vehicle_traffic_only() {
-        let base = "duration_s = 5.0\n[[vehicles]]\nid = 0\nhost = true\nstyle = \"cooperative\"\ns = 0.0\nlane = \"center\"\nspeed = 20.0\n";
+        let base = HOST_ONLY;
         let stand = format!(
             "{base}[[vehicles]]\nid = 1\nstyle = \"conservative\"\ns = 100.0\nlane = \"center\"\nspeed = 0.0\ndesired_speed = 0.0\n"
         );
@@ -1498,7 +1501,7 @@ mod tests {
 
     #[test]
     fn a_replayed_vehicle_follows_its_rows_and_goes_on_at_the_last_velocity() {
-        let base = "duration_s = 5.0\n[[vehicles]]\nid = 0\nhost = true\nstyle = \"cooperative\"\ns = 0.0\nlane = \"center\"\nspeed = 20.0\n";
+        let base = HOST_ONLY;
         let replayed = format!(
             "{base}[[vehicles]]\nid = 1\nstyle = \"conservative\"\ntrajectory = [[0.0, 100.0, 0.0, 20.0, 0.0], [1.0, 121.0, 1.0, 22.0, 2.0]]\n"
         );

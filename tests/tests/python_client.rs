@@ -447,30 +447,42 @@ fn venv_with_packages(
     ))
 }
 
+/// The work directory `target/python-client/NAME` and the client's venv with what
+/// `install` adds; `None` (the test recorded as skipped under `test`, the directory
+/// removed) when pip cannot install either.
+fn extra_venv(
+    root: &Path,
+    name: &str,
+    test: &str,
+    install: impl Fn(&Path, &Path) -> Result<(), String>,
+) -> Option<(PathBuf, PathBuf)> {
+    let work = target_dir().join("python-client").join(name);
+    std::fs::create_dir_all(&work).expect("work directory");
+    let ready = match venv_with_client(root, &work) {
+        Venv::Ready(python) => install(&python, &work).map(|()| python),
+        Venv::Skipped(reason) => Err(reason),
+    };
+    match ready {
+        Ok(python) => Some((work, python)),
+        Err(reason) => {
+            record_skip(test, &reason);
+            let _ = std::fs::remove_dir_all(&work);
+            None
+        }
+    }
+}
+
 /// One short SUMO episode (issue 14): the bridge generates the road, SUMO's traffic at 20
 /// vehicles per km and lane, the host plans every step in lockstep, and `sim-feeder
 /// metrics` measures the recording. Every sample is answered, the host causes no
 /// collision and stays on the road, and nothing of the prefix is left.
 #[test]
 fn sumo_episode_is_driven_by_the_host_and_measured() {
-    const SUMO_TEST: &str = "sumo_episode";
     let root = workspace_root();
     let name = unique_prefix("sumo");
-    let work = target_dir().join("python-client").join(&name);
-    std::fs::create_dir_all(&work).expect("work directory");
-    let python = match venv_with_client(&root, &work) {
-        Venv::Ready(p) => p,
-        Venv::Skipped(reason) => {
-            record_skip(SUMO_TEST, &reason);
-            let _ = std::fs::remove_dir_all(&work);
-            return;
-        }
-    };
-    if let Err(reason) = venv_with_sumo(&python, &work) {
-        record_skip(SUMO_TEST, &reason);
-        let _ = std::fs::remove_dir_all(&work);
+    let Some((work, python)) = extra_venv(&root, &name, "sumo_episode", venv_with_sumo) else {
         return;
-    }
+    };
     let (host_bin, _) = release_binaries(&root, &work);
     let feeder = host_bin.with_file_name("sim-feeder");
     assert!(
@@ -560,25 +572,15 @@ fn edit_states(dir: &Path, edit: impl Fn(&[&str], &mut Vec<String>)) {
 /// without `states.csv` are refused with errors that name them.
 #[test]
 fn commonroad_round_trip_agrees_with_the_metrics() {
-    const CR_TEST: &str = "commonroad_round_trip";
     let root = workspace_root();
     let name = unique_prefix("cr");
-    let work = target_dir().join("python-client").join(&name);
-    std::fs::create_dir_all(&work).expect("work directory");
-    let python = match venv_with_client(&root, &work) {
-        Venv::Ready(p) => p,
-        Venv::Skipped(reason) => {
-            record_skip(CR_TEST, &reason);
-            let _ = std::fs::remove_dir_all(&work);
-            return;
-        }
+    let with_cr = |python: &Path, work: &Path| {
+        let imports = "import commonroad_dc.pycrcc, commonroad.common.solution";
+        venv_with_packages(python, work, imports, &COMMONROAD)
     };
-    let imports = "import commonroad_dc.pycrcc, commonroad.common.solution";
-    if let Err(reason) = venv_with_packages(&python, &work, imports, &COMMONROAD) {
-        record_skip(CR_TEST, &reason);
-        let _ = std::fs::remove_dir_all(&work);
+    let Some((work, python)) = extra_venv(&root, &name, "commonroad_round_trip", with_cr) else {
         return;
-    }
+    };
     let (host_bin, _) = release_binaries(&root, &work);
     let bin = host_bin.with_file_name("sim-feeder");
     assert!(

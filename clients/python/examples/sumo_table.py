@@ -29,8 +29,9 @@ import subprocess
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-CAR_LENGTH = 4.8
-CAR_WIDTH = 1.8
+sys.path.insert(0, os.path.join(HERE, ".."))
+
+from iupf_client.sumo import LENGTH as CAR_LENGTH, WIDTH as CAR_WIDTH  # noqa: E402
 
 
 def headways(rec):

@@ -71,6 +71,7 @@ from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
 from .errors import RecordingError
+from .selection import lane_of
 
 #: Below this forward speed the heading is 0 (as in the metrics), m/s.
 STANDSTILL_MPS = 0.5
@@ -303,9 +304,6 @@ def export(rec_dir: str, out_dir: str) -> Tuple[str, str]:
             slip_angle=0.0,
         )
 
-    def lane_id(d: float) -> int:
-        i = int(math.floor((d + rec.half_width) / rec.lane_width))
-        return min(max(i, 0), rec.lanes - 1) + 1
 
     for vid, track in sorted(rec.tracks.items()):
         if vid == rec.host_id:
@@ -329,7 +327,7 @@ def export(rec_dir: str, out_dir: str) -> Tuple[str, str]:
                 obstacle_shape=shape,
                 initial_state=initial(track[0]),
                 prediction=prediction,
-                initial_center_lanelet_ids={lane_id(track[0].d)},
+                initial_center_lanelet_ids={lane_of(track[0].d, rec.lane_width, rec.lanes) + 1},
             )
         )
     host = rec.tracks[rec.host_id]
@@ -580,6 +578,7 @@ def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None,
     scenario ``out_toml``; :class:`RecordingError` for what it cannot represent."""
     from commonroad.common.file_reader import CommonRoadFileReader
     from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.obstacle import StaticObstacle
 
     try:
         scenario, problems = CommonRoadFileReader(xml).open()
@@ -643,10 +642,11 @@ def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None,
             states += list(pred.trajectory.state_list)
         elif pred is not None:
             raise RecordingError(f"{xml}: obstacle {oid}: a {type(pred).__name__} is not a trajectory to replay")
+        stands = isinstance(o, StaticObstacle)
         rows = []
         for st in states:
             s_, d_, vs, vd = frenet(st, f"obstacle {oid} at time step {st.time_step}")
-            if getattr(o, "prediction", None) is None and o in scenario.static_obstacles:
+            if stands:
                 vs, vd = 0.0, 0.0
             if vs < -0.05:
                 raise RecordingError(f"{xml}: obstacle {oid} at time step {st.time_step} drives toward -x ({vs:.2f} m/s)")

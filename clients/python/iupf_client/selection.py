@@ -47,6 +47,13 @@ class Selection:
     in_conflict_zone: int
 
 
+def lane_of(d: float, lane_width: float = 3.75, lanes: int = 3) -> int:
+    """The lane (0 the rightmost) whose band holds the lateral offset ``d`` of a road of
+    ``lanes`` lanes symmetric about d = 0, clamped to the road (``RoadConfig::lane_of``)."""
+    i = int(math.floor((float(d) + 0.5 * lanes * lane_width) / lane_width))
+    return min(max(i, 0), lanes - 1)
+
+
 def time_gap(host: Sequence[float], other: Sequence[float]) -> float:
     """Seconds until the two meet at their present speeds' scale (module doc)."""
     ds = float(other[0]) - float(host[0])
@@ -78,15 +85,9 @@ def select_within_capacity(
 
     zone = sorted((o for o in others if in_zone(o[1])), key=order)
     rest = [o for o in others if not in_zone(o[1])]
-    half = 0.5 * lanes * lane_width
-
-    def lane(st) -> int:
-        i = int(math.floor((float(st[1]) + half) / lane_width))
-        return min(max(i, 0), lanes - 1)
-
     per_lane: List[List[Tuple[Hashable, Sequence[float]]]] = [[] for _ in range(lanes)]
     for o in rest:
-        per_lane[lane(o[1])].append(o)
+        per_lane[lane_of(o[1][1], lane_width, lanes)].append(o)
     for q in per_lane:
         q.sort(key=order)
     kept = [k for k, _ in zone[:room]]

@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-from .selection import select_within_capacity
+from .selection import lane_of, select_within_capacity
 
 LENGTH = 4.8
 WIDTH = 1.8
@@ -248,7 +248,7 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                     plan = answer
                 else:
                     counts["fallbacks"] += 1
-        lane = max(0, min(ep.lanes - 1, int(math.floor(ego[1] / ep.lane_width + ep.lanes / 2))))
+        lane = lane_of(ego[1], ep.lane_width, ep.lanes)
         next_ns = t_ns + int(round(ep.dt * 1e9))
         if not ep.baseline and k < steps:
             if plan is not None and plan.covers(next_ns):
@@ -262,7 +262,7 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         rows.append((k, ego, 0, "host", control, jerk, lane))
         for v in near:
             st = states[v]
-            vl = max(0, min(ep.lanes - 1, int(math.floor(st[1] / ep.lane_width + ep.lanes / 2))))
+            vl = lane_of(st[1], ep.lane_width, ep.lanes)
             rows.append((k, st, ids[v], "traffic", "sumo", ("", ""), vl))
         if k == steps:
             break
