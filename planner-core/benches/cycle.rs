@@ -80,6 +80,10 @@ fn advance(
             state: states.vehicles[i].state,
             driver: drivers[i],
             signal: None,
+            body: planner_core::dynamics::Body {
+                length: states.vehicles[i].length,
+                width: states.vehicles[i].width,
+            },
         })
         .collect();
     for i in 0..n {
@@ -185,11 +189,7 @@ fn main() {
     let mut slab = vec![0.0f32; Planner::F32_LEN];
     let mut ws = Planner::new(&mut slab, &config).expect("workspace");
     let mut out = Box::new(Trajectory::ZERO);
-    let lanes = Lanes::new(
-        config.road,
-        config.dynamics.car_length,
-        config.dynamics.car_width,
-    );
+    let lanes = Lanes::new(config.road);
     let table = TrafficTable::default();
     if !json {
         println!(

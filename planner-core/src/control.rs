@@ -140,6 +140,8 @@ pub struct Neighbour<'a> {
     /// The box its track spans in each window of steps ([`track_windows`]): a window
     /// where the vehicle's own box stays out of reach skips the neighbour.
     pub windows: &'a [[f32; 4]],
+    /// Its body's half length and half width, m (C24).
+    pub half: (f32, f32),
 }
 
 /// Steps of one window of the neighbour culling: the neighbour terms of the steps of a
@@ -241,12 +243,15 @@ pub struct BestResponse<'a> {
     pub hd: f32,
     /// Reach of the risk tables along s and d, m (beyond it a neighbour is skipped).
     pub reach: (f32, f32),
-    /// Footprint `(length, width)` subtracted from the offsets of the per-step risk terms,
-    /// or `(0, 0)` for centre offsets (C14, [`crate::config::RiskOffset`]).
-    pub footprint: (f32, f32),
-    /// The bodies' `(length, width)` sums for the contact term: a neighbour's body overlaps
-    /// when both centre offsets are below them (C14, `weights.contact`).
-    pub body: (f32, f32),
+    /// The vehicle's own body's half length and half width, m (C24). With a neighbour's
+    /// ([`Neighbour::half`]) they sum to the centre offsets below which the bodies overlap
+    /// (the contact term, C14, `weights.contact`) and to the footprint the per-step risk
+    /// terms subtract from the offsets.
+    pub half: (f32, f32),
+    /// Whether the per-step risk terms are taken at the clearance between the bodies
+    /// (C14) or at the centre offsets (`control.risk_offset = "centre"`,
+    /// [`crate::config::RiskOffset`]).
+    pub risk_at_clearance: bool,
     /// The safe gap the safety layer will ask of this vehicle's plan, if it is the host
     /// (C22): the plan keeps it as a cost, so that the check rarely has to override it.
     pub safe_gap: Option<SafeGap>,
@@ -267,11 +272,8 @@ pub struct SafeGap {
     pub host: (f32, f32),
     /// The other's braking jerk and deceleration.
     pub other: (f32, f32),
-    /// Car length (bumper gap = centre distance minus it), m.
-    pub length: f32,
-    /// Lateral centre offsets below this are fully in conflict, m (car width).
-    pub width: f32,
-    /// Over this much more lateral offset the conflict fades out, m.
+    /// Over this much more lateral offset than the two half widths (below which the
+    /// bodies are fully in conflict) the conflict fades out, m.
     pub fade: f32,
     /// Gap kept beyond the stopping distances, m.
     pub margin: f32,
@@ -303,14 +305,15 @@ impl SafeGap {
         (host - other + self.margin, dhost)
     }
 
-    /// How much a lateral centre offset `dd` is in conflict (1 within the width, 0 beyond
-    /// `width + fade`, smooth between) and its derivative in `dd`.
-    fn conflict(&self, dd: f32) -> (f32, f32) {
+    /// How much a lateral centre offset `dd` is in conflict (1 within `width`, the sum
+    /// of the two half widths, 0 beyond `width + fade`, smooth between) and its derivative
+    /// in `dd`.
+    fn conflict(&self, dd: f32, width: f32) -> (f32, f32) {
         let a = dd.abs();
-        if a <= self.width {
+        if a <= width {
             return (1.0, 0.0);
         }
-        let t = 1.0 - (a - self.width) / self.fade;
+        let t = 1.0 - (a - width) / self.fade;
         if t <= 0.0 {
             return (0.0, 0.0);
         }
@@ -463,27 +466,41 @@ impl BestResponse<'_> {
                 continue;
             };
             let t = &n.track[kk * 4..kk * 4 + 4];
+            let both = (self.half.0 + n.half.0, self.half.1 + n.half.1);
             if wc != 0.0 {
-                self.contact(x, t, n.p, derivs, c);
+                self.contact(x, t, both, n.p, derivs, c);
             }
             if let Some(g) = &self.safe_gap {
-                self.gap(g, x, t, n.p, derivs, c);
+                self.gap(g, x, t, both, n.p, derivs, c);
             }
             if wr == 0.0 && ws == 0.0 {
                 continue;
             }
-            self.risk_of(x, t, n, derivs, &mut acc, c);
+            let footprint = if self.risk_at_clearance {
+                both
+            } else {
+                (0.0, 0.0)
+            };
+            self.risk_of(x, (t, footprint), n, derivs, &mut acc, c);
         }
         c.terms[term::RISK] = wr * acc.risk * self.dt;
         c.terms[term::SOCIAL] = ws * acc.social * self.dt;
     }
 
-    /// Contact: penetration of the bodies along the shallower axis, pushed out along that
-    /// axis (C14 with footprints).
+    /// Contact: penetration of the bodies (half extents summed in `both`) along the
+    /// shallower axis, pushed out along that axis (C14 with footprints, C24).
     #[inline]
-    fn contact(&self, x: &State, t: &[f32], p: f32, derivs: bool, c: &mut StepCost) {
+    fn contact(
+        &self,
+        x: &State,
+        t: &[f32],
+        both: (f32, f32),
+        p: f32,
+        derivs: bool,
+        c: &mut StepCost,
+    ) {
         let (rs, rd) = (x[S] - t[0], x[D] - t[1]);
-        let (ps, pd) = (self.body.0 - rs.abs(), self.body.1 - rd.abs());
+        let (ps, pd) = (both.0 - rs.abs(), both.1 - rd.abs());
         if ps > 0.0 && pd > 0.0 {
             let (pen, axis, sign) = if pd <= ps {
                 (pd, D, if rd < 0.0 { 1.0 } else { -1.0 })
@@ -499,18 +516,29 @@ impl BestResponse<'_> {
         }
     }
 
-    /// The safe gap to a neighbour ahead (C22).
+    /// The safe gap to a neighbour ahead (C22; the bodies' half extents summed in
+    /// `both`, C24).
     #[inline]
-    fn gap(&self, g: &SafeGap, x: &State, t: &[f32], p: f32, derivs: bool, c: &mut StepCost) {
+    #[allow(clippy::too_many_arguments)]
+    fn gap(
+        &self,
+        g: &SafeGap,
+        x: &State,
+        t: &[f32],
+        both: (f32, f32),
+        p: f32,
+        derivs: bool,
+        c: &mut StepCost,
+    ) {
         if t[0] <= x[S] || g.weight == 0.0 {
             return;
         }
-        let (phi, dphi) = g.conflict(x[D] - t[1]);
+        let (phi, dphi) = g.conflict(x[D] - t[1], both.1);
         if phi == 0.0 {
             return;
         }
         let (need, dneed) = g.needed(x[VS], t[2]);
-        let viol = need - (t[0] - x[S] - g.length);
+        let viol = need - (t[0] - x[S] - both.0);
         if viol <= 0.0 {
             return;
         }
@@ -532,7 +560,7 @@ impl BestResponse<'_> {
     fn risk_of(
         &self,
         x: &State,
-        t: &[f32],
+        (t, footprint): (&[f32], (f32, f32)),
         n: &Neighbour<'_>,
         derivs: bool,
         acc: &mut NeighbourRisk,
@@ -540,8 +568,8 @@ impl BestResponse<'_> {
     ) {
         let (wr, ws) = (acc.wr, acc.ws);
         let dt = self.dt;
-        let (ds, fs) = clearance(x[S] - t[0], self.footprint.0);
-        let (dd, fd) = clearance(x[D] - t[1], self.footprint.1);
+        let (ds, fs) = clearance(x[S] - t[0], footprint.0);
+        let (dd, fd) = clearance(x[D] - t[1], footprint.1);
         if ds.abs() > self.reach.0 || dd.abs() > self.reach.1 {
             return;
         }
@@ -665,14 +693,15 @@ pub struct FeedbackLaw<'b> {
     pub target_d: f32,
     /// Steps of zero jerk first (reaction delay, C3).
     pub frozen: usize,
-    /// Car length, m (bumper gaps).
-    pub car_length: f32,
+    /// Half the vehicle's length, m (the bumper gap is the centre distance less the two
+    /// half lengths, C24).
+    pub half_length: f32,
 }
 
 impl FeedbackLaw<'_> {
-    /// The law's inputs from `x0` behind `leader` (`(s, s')` now of the nearest vehicle
-    /// ahead in the target lane).
-    pub fn inputs(&self, x0: &State, leader: Option<(f32, f32)>, u: &mut [Input; HORIZON]) {
+    /// The law's inputs from `x0` behind `leader` (`(s, s', half length)` now of the
+    /// nearest vehicle ahead in the target lane).
+    pub fn inputs(&self, x0: &State, leader: Option<(f32, f32, f32)>, u: &mut [Input; HORIZON]) {
         let idm = crate::traffic::IdmParams {
             desired_speed: self.behaviour.desired_speed.max(0.1),
             time_headway_s: 1.5,
@@ -694,7 +723,7 @@ impl FeedbackLaw<'_> {
                 (0.0, 0.0)
             } else {
                 let t = k as f32 * dt;
-                let lead = leader.map(|(s, v)| (s + v * t - x[S] - self.car_length, v));
+                let lead = leader.map(|(s, v, hl)| (s + v * t - x[S] - (self.half_length + hl), v));
                 let a_des = crate::traffic::idm_acceleration(&idm, x[VS], lead).clamp(-4.0, 1.5);
                 let wn = 0.9f32;
                 let ad_des = -2.0 * wn * x[VD] - wn * wn * (x[D] - self.target_d);
@@ -804,12 +833,14 @@ impl BestResponse<'_> {
         }
         let (behind, ahead, side) = self.reach_bounds(vmax);
         for (i, nb) in self.neighbours[..n].iter().enumerate() {
+            // The bounds grow by the neighbour's own half extents (C24).
+            let (hl, hw) = nb.half;
             let out = !nan
                 && nb.windows.get(w).is_some_and(|b| {
-                    b[0] - s1 >= ahead
-                        || b[1] - s0 <= -behind
-                        || b[2] - d1 >= side
-                        || b[3] - d0 <= -side
+                    b[0] - s1 >= ahead + hl
+                        || b[1] - s0 <= -(behind + hl)
+                        || b[2] - d1 >= side + hw
+                        || b[3] - d0 <= -(side + hw)
                 });
             if !out {
                 a.idx[a.len] = i as u8;
@@ -820,17 +851,20 @@ impl BestResponse<'_> {
     }
 
     /// How far behind, ahead and to the side (centre offsets, m) a neighbour can add to
-    /// the cost of a state at speed up to `vmax` (infinite where a parameter is not finite).
+    /// the cost of a state at speed up to `vmax`, less the neighbour's own half extents
+    /// (which [`Self::active_in`] adds per neighbour: every term reaches at most that much
+    /// further for a larger body); infinite where a parameter is not finite.
     fn reach_bounds(&self, vmax: f32) -> (f32, f32, f32) {
         const SLACK: f32 = 1.0;
         let finite = |v: f32| if v.is_finite() { v } else { f32::INFINITY };
-        let behind = finite((self.reach.0 + self.footprint.0).max(self.body.0) + SLACK);
-        let mut side = finite((self.reach.1 + self.footprint.1).max(self.body.1) + SLACK);
+        let (hl, hw) = self.half;
+        let behind = finite(self.reach.0 + hl + SLACK);
+        let mut side = finite(self.reach.1 + hw + SLACK);
         let mut ahead = behind;
         if let Some(g) = self.safe_gap.as_ref().filter(|g| g.weight != 0.0) {
             let stop = SafeGap::stopping(vmax.max(0.0), g.host, g.commit_s).0;
-            ahead = ahead.max(finite(g.length + g.margin + stop + SLACK));
-            side = side.max(finite(g.width + g.fade + SLACK));
+            ahead = ahead.max(finite(hl + g.margin + stop + SLACK));
+            side = side.max(finite(hw + g.fade + SLACK));
         }
         (behind, ahead, side)
     }
@@ -879,7 +913,7 @@ impl BestResponse<'_> {
             steps: self.steps,
             target_d: self.target_d,
             frozen: self.frozen_steps,
-            car_length: self.footprint.0,
+            half_length: self.half.0,
         }
         .inputs(x0, None, u);
     }
@@ -1242,8 +1276,8 @@ mod tests {
             hs: geom.hs,
             hd: geom.hd,
             reach: (60.0, 8.0),
-            footprint: (4.8, 1.8),
-            body: (4.8, 1.8),
+            half: (2.4, 0.9),
+            risk_at_clearance: true,
             safe_gap: None,
         }
     }
@@ -1284,6 +1318,7 @@ mod tests {
             amplitude: 1.0,
             table,
             windows,
+            half: (2.4, 0.9),
         }
     }
 
@@ -1433,8 +1468,6 @@ mod tests {
             commit_s: 0.3,
             host: (3.0, 6.0),
             other: (10.0, 8.0),
-            length: 4.8,
-            width: 1.8,
             fade: 0.6,
             margin: 1.0,
         });

@@ -1,6 +1,7 @@
 //! What the planner derives from its configuration once, when it is built: the horizon
-//! with its knots (C12), the input box (eq. 2), the soft state limits (C1), the footprints
-//! of the per-step risk and contact terms (C14) and the risk factors (C5, C8). Every stage
+//! with its knots (C12), the input box (eq. 2), the soft state limits (C1) of the
+//! configuration's car, how the per-step risk terms take the bodies (C14) and the risk
+//! factors (C5, C8). Every stage
 //! reads these instead of re-deriving and re-clamping them per call; the configuration was
 //! validated when they were made, so every count is within its capacity.
 
@@ -50,11 +51,9 @@ pub struct Derived {
     pub bounds: InputBounds,
     /// The soft state limits (C1).
     pub limits: StateLimits,
-    /// Footprint `(length, width)` subtracted from the offsets of the per-step risk terms,
-    /// or `(0, 0)` for centre offsets (C14, [`RiskOffset`]).
-    pub risk_footprint: (f32, f32),
-    /// The bodies' `(length, width)` sums of the contact term (C14).
-    pub body: (f32, f32),
+    /// Whether the per-step risk terms are taken at the clearance between the two bodies
+    /// (each vehicle's own, C24) or at the centre offsets (C14, [`RiskOffset`]).
+    pub risk_at_clearance: bool,
     /// Sign of the risk source (C5): 1, or -1 for the printed sign.
     pub risk_sign: f32,
     /// `1 / v_ref_risk^2` (C8).
@@ -71,11 +70,7 @@ impl Derived {
             horizon: Horizon::of(config),
             bounds: InputBounds::from_config(d),
             limits: StateLimits::from_config(d, &config.road),
-            risk_footprint: match config.control.risk_offset {
-                RiskOffset::Footprint => (d.car_length, d.car_width),
-                RiskOffset::Centre => (0.0, 0.0),
-            },
-            body: (d.car_length, d.car_width),
+            risk_at_clearance: matches!(config.control.risk_offset, RiskOffset::Footprint),
             risk_sign: match config.fields.risk_sign {
                 RiskSign::Positive => 1.0,
                 RiskSign::Literal => -1.0,
@@ -89,8 +84,6 @@ impl Derived {
                     config.safety.other_decel_jerk,
                     config.safety.other_max_decel,
                 ),
-                length: d.car_length,
-                width: d.car_width,
                 fade: 2.0 * config.safety.lateral_margin_m.max(0.05),
                 margin: 1.0,
             }),

@@ -218,6 +218,32 @@ impl InputBounds {
     }
 }
 
+/// A vehicle's body: its length along its heading and its width, m (C24). Every
+/// vehicle's, the host's too, comes from the wire (`WireVehicle::length`, `width`); 0
+/// there is the configuration's car (`dynamics.car_length`, `car_width`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Body {
+    /// Length, m.
+    pub length: f32,
+    /// Width, m.
+    pub width: f32,
+}
+
+impl Body {
+    /// The configuration's car.
+    pub const fn of_config(c: &DynamicsConfig) -> Self {
+        Self {
+            length: c.car_length,
+            width: c.car_width,
+        }
+    }
+
+    /// Half length and half width, m.
+    pub fn half(&self) -> (f32, f32) {
+        (0.5 * self.length, 0.5 * self.width)
+    }
+}
+
 /// Soft state limits of C1, penalised quadratically in the cost.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StateLimits {
@@ -231,7 +257,8 @@ pub struct StateLimits {
     pub a_lat: f32,
     /// |d'| <= s' tan(psi_max).
     pub tan_psi: f32,
-    /// The body stays on the road: |d| <= d_edge (road half width - half car width).
+    /// The body stays on the road: |d| <= d_edge (road half width - half the body's
+    /// width; the configuration's car, [`Self::for_body`] for another).
     pub d_edge: f32,
 }
 
@@ -245,6 +272,14 @@ impl StateLimits {
             a_lat: c.a_lat,
             tan_psi: libm::tanf(c.psi_max_deg.to_radians()),
             d_edge: road.half_width() - 0.5 * c.car_width,
+        }
+    }
+
+    /// The same limits for a vehicle of width `body.width` on `road` (C24).
+    pub fn for_body(&self, body: &Body, road: &RoadConfig) -> Self {
+        Self {
+            d_edge: road.half_width() - 0.5 * body.width,
+            ..*self
         }
     }
 

@@ -786,6 +786,7 @@ impl<'a> Equilibrium<'a> {
                     amplitude: call.derived.risk_sign * e.risk_amplitude / call.u_ref,
                     table: fields.table(FieldKind::Risk, e.style),
                     windows: self.snap.windows(sl),
+                    half: call.scene.agents[j].body.half(),
                 });
             }
         }
@@ -836,7 +837,7 @@ impl<'a> Equilibrium<'a> {
             let problem = BestResponse {
                 behaviour: ag.behaviour,
                 weights: config.control.weights,
-                limits: derived.limits,
+                limits: derived.limits.for_body(&ag.body, &config.road),
                 bounds: derived.bounds,
                 dt: h.dt,
                 steps: h.steps,
@@ -851,8 +852,8 @@ impl<'a> Equilibrium<'a> {
                 hs: call.geom.hs,
                 hd: call.geom.hd,
                 reach: call.reach,
-                footprint: derived.risk_footprint,
-                body: derived.body,
+                half: ag.body.half(),
+                risk_at_clearance: derived.risk_at_clearance,
                 safe_gap: if o == 0 { derived.safe_gap } else { None },
             };
             let c = &mut cands[lane];
@@ -1058,7 +1059,7 @@ fn cold_guess(call: &Call<'_>, a: usize, lane: usize, u: &mut [[f32; 2]; HORIZON
         steps: derived.horizon.steps,
         target_d: target,
         frozen: call.frozen(a),
-        car_length: config.dynamics.car_length,
+        half_length: ag.body.half().0,
     }
     .inputs(&ag.state, leader, u);
 }
@@ -1137,14 +1138,14 @@ pub(crate) fn candidate_lanes(
     v
 }
 
-/// `(s, s')` of the nearest vehicle ahead of agent `a` whose centre lies in the lane
-/// centred at `lane_d`.
+/// `(s, s', half length)` of the nearest vehicle ahead of agent `a` whose centre lies in
+/// the lane centred at `lane_d`.
 pub(crate) fn leader_in_lane(
     scene: &Scene,
     a: usize,
     lane_d: f32,
     lane_width: f32,
-) -> Option<(f32, f32)> {
+) -> Option<(f32, f32, f32)> {
     let me = scene.agents[a].state;
     scene
         .agents
@@ -1153,7 +1154,7 @@ pub(crate) fn leader_in_lane(
         .filter(|(j, o)| {
             *j != a && (o.state[D] - lane_d).abs() < 0.5 * lane_width && o.state[S] > me[S]
         })
-        .map(|(_, o)| (o.state[S], o.state[VS]))
+        .map(|(_, o)| (o.state[S], o.state[VS], o.body.half().0))
         .min_by(|x, y| x.0.total_cmp(&y.0))
 }
 
@@ -1216,8 +1217,14 @@ mod tests {
         let scene = validate(SimTime(0), &crate::paper::lane_change(), &c).unwrap();
         // Host at 200 m in the centre; the slow car 70 m ahead in the centre lane, the
         // aggressive one 50 m ahead in the left lane, nothing ahead in the right lane.
-        assert_eq!(leader_in_lane(&scene, 0, 0.0, 3.75), Some((270.0, 15.0)));
-        assert_eq!(leader_in_lane(&scene, 0, 3.75, 3.75), Some((250.0, 30.0)));
+        assert_eq!(
+            leader_in_lane(&scene, 0, 0.0, 3.75),
+            Some((270.0, 15.0, 2.4))
+        );
+        assert_eq!(
+            leader_in_lane(&scene, 0, 3.75, 3.75),
+            Some((250.0, 30.0, 2.4))
+        );
         assert_eq!(leader_in_lane(&scene, 0, -3.75, 3.75), None);
     }
 

@@ -41,6 +41,9 @@ fn vehicle(id: u32, style: StyleCode, s: f32, d: f32, v: f32) -> WireVehicle {
             StyleTable::default().get(style).desired_speed
         },
         state: [s, d, v, 0.0, 0.0, 0.0],
+        // The paper's cars (C24).
+        length: 4.8,
+        width: 1.8,
     }
 }
 

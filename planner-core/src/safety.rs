@@ -690,12 +690,13 @@ fn occupancies(
     config: &PlannerConfig,
 ) -> heapless::Vec<Occupancy, { crate::MAX_VEHICLES }> {
     let host = &scene.agents[0].state;
+    let host_half_w = scene.agents[0].body.half().1;
     let host_lane = config.road.lane_of(host[D]);
-    let (l, w) = (config.dynamics.car_length, config.dynamics.car_width);
     let mut out = heapless::Vec::new();
     for a in scene.agents.iter().skip(1) {
         let x = &a.state;
-        let same_lane = (x[D] - host[D]).abs() < w;
+        let (half_l, half_w) = a.body.half();
+        let same_lane = (x[D] - host[D]).abs() < host_half_w + half_w;
         if same_lane && x[S] < host[S] {
             continue;
         }
@@ -719,8 +720,8 @@ fn occupancies(
             vd: x[VD],
             d_end,
             cuts_in,
-            half_l: 0.5 * l,
-            half_w: 0.5 * w,
+            half_l,
+            half_w,
         });
     }
     out
@@ -942,8 +943,8 @@ impl Safety {
             others: &others,
             lat: Lateral::of(config, derived),
             body: Body {
-                length: config.dynamics.car_length,
-                width: config.dynamics.car_width,
+                length: scene.agents[0].body.length,
+                width: scene.agents[0].body.width,
                 min_heading_speed: c.min_heading_speed,
                 heading_along_stop: c.heading_along_stop,
             },
@@ -1085,6 +1086,44 @@ fn lane_order(nearest: usize, lanes: usize) -> [usize; MAX_CANDIDATES] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_road_constraint_takes_the_host_s_own_width() {
+        // C24: a plan drifting toward the left edge at 0.5 m/s. The layer bounds its
+        // lateral input from the first d at which the lateral stop would no longer keep
+        // the body on the road; for a 2.55 m wide body that d is 0.375 m (the half widths'
+        // difference) nearer the centre than for a 1.8 m one.
+        let config = PlannerConfig::default();
+        let derived = Derived::of(&config);
+        let first_clamped = |width: f32| {
+            (0..200)
+                .map(|i| 3.0 + 0.01 * i as f32)
+                .find(|&d0| {
+                    let mut st = crate::paper::lane_change();
+                    st.count = 1;
+                    st.vehicles[0].state = [200.0, d0, 22.0, 0.5, 0.0, 0.0];
+                    st.vehicles[0].width = width;
+                    let scene = crate::scene::validate(SimTime(0), &st, &config).unwrap();
+                    let mut out = Trajectory::ZERO;
+                    let steps = derived.horizon.steps;
+                    out.steps = steps as u32;
+                    out.dt = derived.horizon.dt;
+                    out.states[0] = scene.agents[0].state;
+                    for k in 0..steps {
+                        out.states[k + 1] =
+                            dynamics::step_held(&out.states[k], &[0.0, 0.0], out.dt);
+                    }
+                    let report = Safety::new().apply(&scene, (&config, &derived), &mut out);
+                    report.road_clamped_steps > 0
+                })
+                .expect("clamped before d = 5")
+        };
+        let (car, truck) = (first_clamped(1.8), first_clamped(2.55));
+        assert!(
+            (car - truck - 0.375).abs() <= 0.015,
+            "bounded from d = {car} (1.8 m) and {truck} (2.55 m)"
+        );
+    }
 
     fn cand(lane: usize, step: usize, host_fault: bool) -> Candidate {
         Candidate {

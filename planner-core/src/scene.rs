@@ -10,10 +10,12 @@ use crate::MAX_VEHICLES;
 use crate::admission::RejectReason;
 use crate::config::{PlannerConfig, UnknownDesiredSpeed};
 use crate::dynamics::FrenetState;
-use crate::dynamics::{S, State, VS};
+use crate::dynamics::{Body, S, State, VS};
 use crate::styles::Behaviour;
 use crate::time::SimTime;
-use crate::wire::{LAYOUT_VERSION, StyleCode, VehicleStates, WireVehicle};
+use crate::wire::{
+    BODY_LENGTH_M, BODY_WIDTH_M, LAYOUT_VERSION, StyleCode, VehicleStates, WireVehicle,
+};
 
 /// Which entry of a vehicle record was bad.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,6 +30,10 @@ pub enum VehicleEntry {
     SocialAwareness,
     /// `desired_speed`.
     DesiredSpeed,
+    /// `length`.
+    Length,
+    /// `width`.
+    Width,
 }
 
 impl VehicleEntry {
@@ -44,6 +50,8 @@ impl VehicleEntry {
             Self::ReactionTime => "reaction_time",
             Self::SocialAwareness => "social_awareness",
             Self::DesiredSpeed => "desired_speed",
+            Self::Length => "length",
+            Self::Width => "width",
         }
     }
 }
@@ -75,7 +83,9 @@ pub enum InputError {
     },
     /// A value beyond its physical bound ([`crate::config::ValidationConfig`]): a
     /// position, speed or acceleration no vehicle on this road can have, a continuous
-    /// style parameter outside [0, 1], a desired speed outside [0, v_max].
+    /// style parameter outside [0, 1], a desired speed outside [0, v_max], a body length
+    /// or width other than 0 outside [`crate::wire::BODY_LENGTH_M`] or
+    /// [`crate::wire::BODY_WIDTH_M`].
     OutOfRange {
         /// Vehicle id.
         id: u32,
@@ -190,6 +200,8 @@ pub struct Agent {
     pub aggressiveness: f32,
     /// Continuous social awareness in [0, 1] as received (C3).
     pub social_awareness: f32,
+    /// Its body: as received, or the configuration's car where the sample gives 0 (C24).
+    pub body: Body,
 }
 
 /// The validated input of one plan.
@@ -258,7 +270,8 @@ fn check_header(now_ns: i64, states: &VehicleStates) -> Result<(), InputError> {
 }
 
 /// One vehicle's values: finite, each within its physical bound, continuous parameters in
-/// [0, 1], desired speed in [0, v_max], a known style.
+/// [0, 1], desired speed in [0, v_max], body length and width 0 or within their ranges, a
+/// known style.
 fn check_vehicle(v: &WireVehicle, config: &PlannerConfig) -> Result<(), InputError> {
     for (k, x) in v.state.iter().enumerate() {
         if !x.is_finite() {
@@ -309,6 +322,22 @@ fn check_vehicle(v: &WireVehicle, config: &PlannerConfig) -> Result<(), InputErr
             });
         }
     }
+    let dims = [
+        (v.length, VehicleEntry::Length, BODY_LENGTH_M),
+        (v.width, VehicleEntry::Width, BODY_WIDTH_M),
+    ];
+    for (x, field, (lo, hi)) in dims {
+        if !x.is_finite() {
+            return Err(InputError::NonFinite { id: v.id, field });
+        }
+        if x != 0.0 && !(lo..=hi).contains(&x) {
+            return Err(InputError::OutOfRange {
+                id: v.id,
+                field,
+                value: x,
+            });
+        }
+    }
     if StyleCode::from_code(v.style).is_none() {
         return Err(InputError::UnknownStyle {
             id: v.id,
@@ -322,8 +351,18 @@ fn check_vehicle(v: &WireVehicle, config: &PlannerConfig) -> Result<(), InputErr
 /// more than the margin.
 fn off_road(v: &WireVehicle, config: &PlannerConfig) -> bool {
     let beyond =
-        FrenetState::of(v).d.abs() - 0.5 * config.dynamics.car_width - config.road.half_width();
+        FrenetState::of(v).d.abs() - 0.5 * body_of(v, config).width - config.road.half_width();
     beyond > config.validation.off_road_margin
+}
+
+/// A (validated) vehicle's body: as given, or the configuration's car where it gives 0
+/// (C24).
+pub fn body_of(v: &WireVehicle, config: &PlannerConfig) -> Body {
+    let car = Body::of_config(&config.dynamics);
+    Body {
+        length: if v.length > 0.0 { v.length } else { car.length },
+        width: if v.width > 0.0 { v.width } else { car.width },
+    }
 }
 
 /// Lanes the road may have (`RoadConfig::lanes` is 1..=3).
@@ -417,6 +456,7 @@ fn agent(
         id: v.id,
         aggressiveness: v.aggressiveness,
         social_awareness: v.social_awareness,
+        body: body_of(v, config),
         state: x,
         behaviour: Behaviour::of(
             &config.styles,
@@ -625,5 +665,85 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn a_body_is_taken_as_given_the_configuration_s_car_where_0_and_bounded() {
+        // C24.
+        let mut c = PlannerConfig::default();
+        c.dynamics.car_length = 5.0;
+        c.dynamics.car_width = 2.0;
+        let mut s = paper::lane_change();
+        s.vehicles[1].length = 16.5;
+        s.vehicles[1].width = 2.55;
+        s.vehicles[2].length = 0.0;
+        s.vehicles[2].width = 0.0;
+        s.vehicles[3].length = 0.0;
+        s.vehicles[3].width = 2.2;
+        let scene = validate(SimTime(0), &s, &c).unwrap();
+        let body = |id: u32| scene.agents.iter().find(|a| a.id == id).unwrap().body;
+        assert_eq!(
+            body(1),
+            Body {
+                length: 16.5,
+                width: 2.55
+            }
+        );
+        assert_eq!(
+            body(2),
+            Body {
+                length: 5.0,
+                width: 2.0
+            }
+        );
+        assert_eq!(
+            body(3),
+            Body {
+                length: 5.0,
+                width: 2.2
+            }
+        );
+        // The paper's samples give the paper's cars.
+        assert_eq!(
+            body(0),
+            Body {
+                length: 4.8,
+                width: 1.8
+            }
+        );
+        for (field, bad) in [
+            (VehicleEntry::Length, 30.5f32),
+            (VehicleEntry::Length, 0.9),
+            (VehicleEntry::Length, -4.8),
+            (VehicleEntry::Width, 3.6),
+            (VehicleEntry::Width, 0.4),
+        ] {
+            let mut s = paper::lane_change();
+            match field {
+                VehicleEntry::Length => s.vehicles[2].length = bad,
+                _ => s.vehicles[2].width = bad,
+            }
+            let e = validate(SimTime(0), &s, &c).unwrap_err();
+            assert_eq!(
+                e,
+                InputError::OutOfRange {
+                    id: 2,
+                    field,
+                    value: bad
+                }
+            );
+            let mut text = heapless::String::<160>::new();
+            core::fmt::Write::write_fmt(&mut text, format_args!("{e}")).unwrap();
+            assert!(text.contains(field.name()), "{e}");
+        }
+        let mut s = paper::lane_change();
+        s.vehicles[2].width = f32::NAN;
+        assert_eq!(
+            validate(SimTime(0), &s, &c).unwrap_err(),
+            InputError::NonFinite {
+                id: 2,
+                field: VehicleEntry::Width
+            }
+        );
     }
 }

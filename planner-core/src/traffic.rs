@@ -83,7 +83,7 @@
 #[doc(hidden)]
 pub use crate::config::TrafficTable;
 use crate::config::{LateralParams, RoadConfig};
-use crate::dynamics::{AD, AS, D, S, State, VD, VS};
+use crate::dynamics::{AD, AS, Body, D, S, State, VD, VS};
 use crate::styles::Behaviour;
 
 /// IDM parameters of one driver, after the continuous map.
@@ -283,6 +283,8 @@ pub struct TrafficAgent {
     pub state: State,
     /// Its driver (used when this vehicle is somebody's follower in MOBIL).
     pub driver: Driver,
+    /// Its body (bumper gaps, the lanes it is in; C24).
+    pub body: Body,
     /// The lane it is changing into, if that is known or visible (its indicator, or
     /// [`lateral_intent`]): it counts as being in that lane already, so followers there
     /// react from the start of the change rather than once its body crosses over.
@@ -307,39 +309,32 @@ pub const INTENT_HORIZON_S: f32 = 1.5;
 /// Lateral speed below which [`lateral_intent`] sees no intention, m/s.
 pub const INTENT_MIN_SPEED: f32 = 0.3;
 
-/// Road and car geometry for the neighbour searches.
+/// Road geometry for the neighbour searches (the bodies are each vehicle's,
+/// [`TrafficAgent::body`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Lanes {
     /// The road.
     pub road: RoadConfig,
-    /// Car length, m (bumper gaps are centre distance minus this).
-    pub car_length: f32,
-    /// Car width, m.
-    pub car_width: f32,
     /// Lateral overlap below which a body does not count as being in a lane, m.
     pub overlap_tolerance: f32,
 }
 
 impl Lanes {
-    /// The paper's road and cars (3 lanes of 3.75 m, 4.8 m x 1.8 m) unless `road`,
-    /// `car_length` and `car_width` say otherwise; bodies reaching less than 0.2 m into a
-    /// lane are not in it.
-    pub fn new(road: RoadConfig, car_length: f32, car_width: f32) -> Self {
+    /// The lanes of `road`; bodies reaching less than 0.2 m into a lane are not in it.
+    pub fn new(road: RoadConfig) -> Self {
         Self {
             road,
-            car_length,
-            car_width,
             overlap_tolerance: 0.2,
         }
     }
 
-    /// Whether a car centred at lateral position `d` has its body in lane `lane`: a car
-    /// changing lanes is in both lanes it straddles.
-    pub fn occupies(&self, d: f32, lane: usize) -> bool {
+    /// Whether a body of width `width` centred at lateral position `d` is in lane `lane`:
+    /// a car changing lanes is in both lanes it straddles.
+    pub fn occupies(&self, d: f32, width: f32, lane: usize) -> bool {
         if lane >= self.road.lanes as usize {
             return false;
         }
-        let half = 0.5 * (self.road.lane_width + self.car_width) - self.overlap_tolerance;
+        let half = 0.5 * (self.road.lane_width + width) - self.overlap_tolerance;
         (d - self.road.lane_center(lane)).abs() < half
     }
 
@@ -373,7 +368,10 @@ pub fn neighbours(agents: &[TrafficAgent], ego: usize, lane: usize, lanes: &Lane
     let mut best_ahead = f32::INFINITY;
     let mut best_behind = f32::INFINITY;
     for (j, other) in agents.iter().enumerate() {
-        if j == ego || !(lanes.occupies(other.state[D], lane) || other.signal == Some(lane)) {
+        if j == ego
+            || !(lanes.occupies(other.state[D], other.body.width, lane)
+                || other.signal == Some(lane))
+        {
             continue;
         }
         let ds = other.state[S] - s;
@@ -392,19 +390,19 @@ pub fn neighbours(agents: &[TrafficAgent], ego: usize, lane: usize, lanes: &Lane
     out
 }
 
-/// Bumper-to-bumper gap from `follower` to `leader` (centre distance minus a car length),
-/// m; negative when the bodies overlap along s.
-pub fn bumper_gap(follower: &State, leader: &State, lanes: &Lanes) -> f32 {
-    leader[S] - follower[S] - lanes.car_length
+/// Bumper-to-bumper gap from `follower` to `leader` (centre distance minus the two half
+/// lengths, C24), m; negative when the bodies overlap along s.
+pub fn bumper_gap(follower: &TrafficAgent, leader: &TrafficAgent) -> f32 {
+    leader.state[S] - follower.state[S] - (0.5 * follower.body.length + 0.5 * leader.body.length)
 }
 
 /// Enhanced-IDM acceleration of `agents[who]` behind `leader` (an index, or `None` for a free road).
-fn idm_behind(agents: &[TrafficAgent], who: usize, leader: Option<usize>, lanes: &Lanes) -> f32 {
+fn idm_behind(agents: &[TrafficAgent], who: usize, leader: Option<usize>) -> f32 {
     let Some(me) = agents.get(who) else {
         return 0.0;
     };
     let lead = leader.and_then(|l| agents.get(l)).map(|l| Leader {
-        gap: bumper_gap(&me.state, &l.state, lanes),
+        gap: bumper_gap(me, l),
         speed: l.state[VS],
         accel: l.state[AS],
     });
@@ -419,7 +417,7 @@ pub fn acceleration_in_lane(
     lanes: &Lanes,
 ) -> f32 {
     let n = neighbours(agents, ego, lane, lanes);
-    idm_behind(agents, ego, n.leader, lanes)
+    idm_behind(agents, ego, n.leader)
 }
 
 /// The car-following acceleration of `agents[ego]`: the most restrictive IDM acceleration
@@ -438,7 +436,7 @@ pub fn following_acceleration(
     let mut a = f32::INFINITY;
     let mut any = false;
     for lane in 0..lanes.road.lanes as usize {
-        if lanes.occupies(d, lane) || target_lane == Some(lane) {
+        if lanes.occupies(d, me.body.width, lane) || target_lane == Some(lane) {
             a = a.min(acceleration_in_lane(agents, ego, lane, lanes));
             any = true;
         }
@@ -496,30 +494,30 @@ pub fn mobil(
     let m = &me.driver.mobil;
     let old = neighbours(agents, ego, from_lane, lanes);
     let new = neighbours(agents, ego, to_lane, lanes);
-    let a_c = idm_behind(agents, ego, old.leader, lanes);
-    let a_c_after = idm_behind(agents, ego, new.leader, lanes);
+    let a_c = idm_behind(agents, ego, old.leader);
+    let a_c_after = idm_behind(agents, ego, new.leader);
     // New follower: behind its current leader (the changer's new leader) before, behind the
     // changer after.
     let (a_n, a_n_after, n_gap) = match new.follower {
         Some(n) => (
-            idm_behind(agents, n, new.leader, lanes),
-            idm_behind(agents, n, Some(ego), lanes),
-            bumper_gap(&agents[n].state, &me.state, lanes),
+            idm_behind(agents, n, new.leader),
+            idm_behind(agents, n, Some(ego)),
+            bumper_gap(&agents[n], me),
         ),
         None => (0.0, 0.0, f32::INFINITY),
     };
     // Old follower: behind the changer before, behind the changer's old leader after.
     let (a_o, a_o_after) = match old.follower {
         Some(o) => (
-            idm_behind(agents, o, Some(ego), lanes),
-            idm_behind(agents, o, old.leader, lanes),
+            idm_behind(agents, o, Some(ego)),
+            idm_behind(agents, o, old.leader),
         ),
         None => (0.0, 0.0),
     };
     let lead_gap = new
         .leader
         .and_then(|l| agents.get(l))
-        .map_or(f32::INFINITY, |l| bumper_gap(&me.state, &l.state, lanes));
+        .map_or(f32::INFINITY, |l| bumper_gap(me, l));
     let own_gain = a_c_after - a_c;
     let others_gain = (a_n_after - a_n) + (a_o_after - a_o);
     let incentive = own_gain + m.politeness * others_gain;
@@ -618,7 +616,7 @@ mod tests {
     const DT: f32 = 0.1;
 
     fn lanes() -> Lanes {
-        Lanes::new(RoadConfig::default(), 4.8, 1.8)
+        Lanes::new(RoadConfig::default())
     }
 
     fn driver(style: StyleCode, v0: f32) -> Driver {
@@ -632,6 +630,10 @@ mod tests {
             state: [s, d, v, 0.0, 0.0, 0.0],
             driver: drv,
             signal: None,
+            body: Body {
+                length: 4.8,
+                width: 1.8,
+            },
         }
     }
 
@@ -717,7 +719,7 @@ mod tests {
                 agents[0].state[VS] = lead_v;
                 agents[0].state[AS] = 0.0;
             }
-            let gap = bumper_gap(&agents[1].state, &agents[0].state, &l);
+            let gap = bumper_gap(&agents[1], &agents[0]);
             let want = idm_equilibrium_gap(&drv.idm, lead_v).unwrap();
             assert!(
                 (gap - want).abs() < 0.02 * want,
@@ -831,7 +833,7 @@ mod tests {
             }
         );
         assert_eq!(neighbours(&agents, 99, 1, &l), Neighbours::default());
-        assert!(!l.occupies(0.0, 7));
+        assert!(!l.occupies(0.0, 1.8, 7));
     }
 
     #[test]
@@ -970,7 +972,42 @@ mod tests {
         let change = following_acceleration(&agents, 0, Some(2), &l);
         assert!(change < keep - 1.0, "{change} vs {keep}");
         let cfg = PlannerConfig::default();
-        let l2 = Lanes::new(cfg.road, cfg.dynamics.car_length, cfg.dynamics.car_width);
+        let l2 = Lanes::new(cfg.road);
         assert_eq!(l2, l);
+    }
+
+    #[test]
+    fn the_follower_keeps_its_gap_to_a_long_leaders_rear_and_a_wide_body_is_in_more_lanes() {
+        let l = lanes();
+        let truck = Body {
+            length: 16.5,
+            width: 2.55,
+        };
+        let lead_v = 20.0;
+        let drv = driver(StyleCode::Cooperative, 30.0);
+        let mut lead = agent(
+            1,
+            100.0,
+            0.0,
+            lead_v,
+            driver(StyleCode::Cooperative, lead_v),
+        );
+        lead.body = truck;
+        let mut agents = [lead, agent(2, 0.0, 0.0, 25.0, drv)];
+        for _ in 0..3000 {
+            step_all(&mut agents, &l);
+            agents[0].state[VS] = lead_v;
+            agents[0].state[AS] = 0.0;
+        }
+        let want = idm_equilibrium_gap(&drv.idm, lead_v).unwrap();
+        let centre = agents[0].state[S] - agents[1].state[S];
+        // Bumper to bumper the car's gap; centre to centre 5.85 m more than behind a car.
+        let gap = centre - 0.5 * (16.5 + 4.8);
+        assert!((gap - want).abs() < 0.02 * want, "gap {gap} vs {want}");
+        assert!((bumper_gap(&agents[1], &agents[0]) - gap).abs() < 1e-4);
+        // 2.8 m from the centre lane's centre: a car (0.9 m half width) is not in it, a
+        // 2.55 m truck is (0.2 m tolerance).
+        assert!(!l.occupies(2.8, 1.8, 1));
+        assert!(l.occupies(2.8, 2.55, 1));
     }
 }

@@ -11,7 +11,7 @@ use crate::time::{MonoTime, SimTime};
 use crate::{GRID_POINTS, HORIZON, MAX_CANDIDATES, MAX_EQUILIBRIUM_ITERATIONS, MAX_VEHICLES};
 
 /// Version of every layout in this module; checked on every received sample.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// Header flag: the feeder runs in lockstep (simulation time only advances when the
 /// answer arrives), so the host judges staleness in simulation time and never replaces a
@@ -109,7 +109,7 @@ impl StyleCode {
     }
 }
 
-/// One vehicle in a [`VehicleStates`] sample (48 bytes).
+/// One vehicle in a [`VehicleStates`] sample (56 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct WireVehicle {
@@ -127,9 +127,21 @@ pub struct WireVehicle {
     /// the others the planner estimates it from what it sees (C23:
     /// `styles.unknown_desired_speed`).
     pub desired_speed: f32,
-    /// Frenet state `[s, d, s', d', s'', d'']` (eq. 1), m, m/s, m/s^2.
+    /// Frenet state `[s, d, s', d', s'', d'']` (eq. 1) of the body's centre, m, m/s,
+    /// m/s^2.
     pub state: [f32; 6],
+    /// Body length, m, within [`BODY_LENGTH_M`]; 0: not known, the configuration's car
+    /// (`dynamics.car_length`, C24).
+    pub length: f32,
+    /// Body width, m, within [`BODY_WIDTH_M`]; 0: not known, the configuration's car
+    /// (`dynamics.car_width`, C24).
+    pub width: f32,
 }
+
+/// The body lengths a sample may give, m (a motorcycle to a long truck and trailer).
+pub const BODY_LENGTH_M: (f32, f32) = (1.0, 30.0);
+/// The body widths a sample may give, m (a motorcycle to a wide load).
+pub const BODY_WIDTH_M: (f32, f32) = (0.5, 3.5);
 
 impl WireVehicle {
     /// The all-zero vehicle.
@@ -141,6 +153,8 @@ impl WireVehicle {
         social_awareness: 0.0,
         desired_speed: 0.0,
         state: [0.0; 6],
+        length: 0.0,
+        width: 0.0,
     };
 }
 
@@ -738,8 +752,8 @@ mod tests {
     #[test]
     fn layouts_have_no_implicit_padding() {
         assert_eq!(size_of::<SampleHeader>(), 48);
-        assert_eq!(size_of::<WireVehicle>(), 48);
-        assert_eq!(size_of::<VehicleStates>(), 48 + 8 + 48 * MAX_VEHICLES);
+        assert_eq!(size_of::<WireVehicle>(), 56);
+        assert_eq!(size_of::<VehicleStates>(), 48 + 8 + 56 * MAX_VEHICLES);
         assert_eq!(size_of::<CandidateCost>(), 4 * (1 + N_COST_TERMS + 2));
         assert_eq!(align_of::<Trajectory>(), 8);
         assert_eq!(size_of::<Trajectory>() % 8, 0);

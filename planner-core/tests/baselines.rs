@@ -300,6 +300,8 @@ fn vehicle(id: u32, style: StyleCode, s: f32, d: f32, v: f32) -> WireVehicle {
         social_awareness: 0.5,
         desired_speed: 0.0,
         state: [s, d, v, 0.0, 0.0, 0.0],
+        length: 0.0,
+        width: 0.0,
     }
 }
 
@@ -364,7 +366,7 @@ fn idm_mobil_reuses_the_traffic_models() {
     let (_, out) = plan(PlannerKind::IdmMobil, &st, &mut ws);
     let cfg = PlannerConfig::default();
     let table = TrafficTable::default();
-    let lanes = Lanes::new(cfg.road, cfg.dynamics.car_length, cfg.dynamics.car_width);
+    let lanes = Lanes::new(cfg.road);
     let agents: Vec<TrafficAgent> = st
         .active()
         .iter()
@@ -384,6 +386,10 @@ fn idm_mobil_reuses_the_traffic_models() {
                 state: v.state,
                 driver: Driver::of(&table, &b, v.aggressiveness, v.social_awareness),
                 signal: None,
+                body: planner_core::dynamics::Body {
+                    length: 4.8,
+                    width: 1.8,
+                },
             }
         })
         .collect();
@@ -684,6 +690,8 @@ fn to_vehicle(
         social_awareness: p.8,
         desired_speed: p.9,
         state: [host_s + p.0, p.1, p.2, p.3, p.4, 0.0],
+        length: 0.0,
+        width: 0.0,
     }
 }
 
@@ -773,7 +781,7 @@ fn measure() {
     }
     // Closed loop.
     let cfg = PlannerConfig::default();
-    let lanes = Lanes::new(cfg.road, cfg.dynamics.car_length, cfg.dynamics.car_width);
+    let lanes = Lanes::new(cfg.road);
     let table = TrafficTable::default();
     for kind in [
         PlannerKind::Iupf,
@@ -820,6 +828,10 @@ fn measure() {
                         state: st.vehicles[i].state,
                         driver: drivers[i],
                         signal: None,
+                        body: planner_core::dynamics::Body {
+                            length: 4.8,
+                            width: 1.8,
+                        },
                     })
                     .collect();
                 let mut next = st;

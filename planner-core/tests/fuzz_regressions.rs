@@ -33,6 +33,8 @@ fn vehicle(id: u32, style: StyleCode, state: [f32; 6]) -> WireVehicle {
         social_awareness: 0.0,
         desired_speed: 40.0,
         state,
+        length: 0.0,
+        width: 0.0,
     }
 }
 

@@ -412,23 +412,28 @@ fn arb_vehicle() -> impl Strategy<Value = WireVehicle> {
         0.0f32..1.0,
         -0.1f32..1.1,
         0.0f32..40.0,
+        prop_oneof![Just((0.0f32, 0.0f32)), (0.5f32..31.0, 0.3f32..3.7)],
     )
-        .prop_map(|(id, style, noise, aggr, react, vdes)| WireVehicle {
-            id,
-            style,
-            aggressiveness: aggr,
-            reaction_time: react,
-            social_awareness: 0.5,
-            desired_speed: vdes,
-            state: [
-                200.0 + 4.0 * noise[0],
-                noise[1] * 0.15,
-                20.0 + noise[2] * 0.3,
-                noise[3] * 0.02,
-                noise[4] * 0.05,
-                noise[5] * 0.02,
-            ],
-        })
+        .prop_map(
+            |(id, style, noise, aggr, react, vdes, (length, width))| WireVehicle {
+                id,
+                style,
+                aggressiveness: aggr,
+                reaction_time: react,
+                social_awareness: 0.5,
+                desired_speed: vdes,
+                state: [
+                    200.0 + 4.0 * noise[0],
+                    noise[1] * 0.15,
+                    20.0 + noise[2] * 0.3,
+                    noise[3] * 0.02,
+                    noise[4] * 0.05,
+                    noise[5] * 0.02,
+                ],
+                length,
+                width,
+            },
+        )
 }
 
 proptest! {

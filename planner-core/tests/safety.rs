@@ -41,6 +41,8 @@ fn vehicle(id: u32, s: f32, d: f32, v: f32) -> WireVehicle {
         social_awareness: 0.5,
         desired_speed: if v > 0.0 { v } else { 0.0 },
         state: [s, d, v, 0.0, 0.0, 0.0],
+        length: 0.0,
+        width: 0.0,
     }
 }
 
@@ -58,7 +60,11 @@ fn states(host: WireVehicle, others: &[WireVehicle]) -> VehicleStates {
 
 /// The body's lateral half extent with the heading of its velocity.
 fn half_width_with_heading(x: &[f32; 6], c: &PlannerConfig) -> f32 {
-    let (l, w) = (c.dynamics.car_length, c.dynamics.car_width);
+    body_half_width_with_heading(x, c, (c.dynamics.car_length, c.dynamics.car_width))
+}
+
+/// [`half_width_with_heading`] of a body `(length, width)`.
+fn body_half_width_with_heading(x: &[f32; 6], c: &PlannerConfig, (l, w): (f32, f32)) -> f32 {
     let n = (x[VS] * x[VS] + x[VD] * x[VD]).sqrt();
     let (cos, sin) = if n > c.safety.min_heading_speed {
         ((x[VS] / n).abs(), (x[VD] / n).abs())
@@ -93,10 +99,8 @@ fn worst_off_road(t: &Trajectory, c: &PlannerConfig) -> f32 {
         .fold(f32::NEG_INFINITY, f32::max)
 }
 
-#[test]
-fn the_road_is_a_hard_boundary_even_for_a_cost_that_ignores_it() {
-    // The paper's pure cost (every C14 weight but the potential 0) leaves the road for
-    // seconds per run (README); with the layer, no step of a published plan does.
+/// The paper's pure cost: every C14 weight but the potential's 0.
+fn cost_ignoring_the_road() -> PlannerConfig {
     let mut c = PlannerConfig::default();
     let w = &mut c.control.weights;
     (
@@ -113,6 +117,14 @@ fn the_road_is_a_hard_boundary_even_for_a_cost_that_ignores_it() {
         w.terminal_lateral_speed,
         w.terminal_lateral_acc,
     ) = (0.0, 0.0, 0.0);
+    c
+}
+
+#[test]
+fn the_road_is_a_hard_boundary_even_for_a_cost_that_ignores_it() {
+    // The paper's pure cost (every C14 weight but the potential 0) leaves the road for
+    // seconds per run (README); with the layer, no step of a published plan does.
+    let c = cost_ignoring_the_road();
     // Toward the edge as fast as the host can still stop its lateral motion on the road.
     for (d, vd) in [(3.75f32, 0.8f32), (4.4, 0.3), (-4.4, -0.3), (0.0, 1.2)] {
         let mut host = vehicle(0, 200.0, d, 25.0);
@@ -329,6 +341,77 @@ fn a_car_that_may_brake_hard_is_followed_at_a_safe_distance_or_overridden() {
     );
 }
 
+/// The shortest centre distance (on a 0.5 m grid) at which the host at 25 m/s behind a
+/// vehicle of `length` at 25 m/s, in its lane, gets its plan verified.
+fn shortest_verified_centre_distance(c: &PlannerConfig, length: f32) -> f32 {
+    (0..=160)
+        .map(|i| 10.0 + 0.5 * i as f32)
+        .find(|&gap| {
+            let mut ahead = vehicle(1, 200.0 + gap, 0.0, 25.0);
+            ahead.length = length;
+            ahead.width = 2.55;
+            let (_, t) = plan(c, &states(vehicle(0, 200.0, 0.0, 25.0), &[ahead]));
+            assert_well_formed(&t, c);
+            SafetyVerdict::from_code(t.diagnostics.safety.verdict) == Some(SafetyVerdict::Verified)
+        })
+        .expect("verified within 90 m")
+}
+
+#[test]
+fn a_long_vehicle_ahead_is_judged_by_its_rear() {
+    // C24: the same check behind a 16.5 m truck needs its half length less the car's
+    // (5.85 m) more centre distance than behind a 4.8 m car, for every planner.
+    for kind in PlannerKind::ALL {
+        let c = PlannerConfig {
+            planner: kind,
+            ..Default::default()
+        };
+        let car = shortest_verified_centre_distance(&c, 4.8);
+        let truck = shortest_verified_centre_distance(&c, 16.5);
+        assert!(
+            (truck - car - 5.85).abs() <= 1.0,
+            "{kind:?}: verified from {car} m behind a car, {truck} m behind a truck"
+        );
+    }
+}
+
+#[test]
+fn a_wide_host_keeps_its_own_body_on_the_road() {
+    // C24: a 2.55 m wide host drifting toward the edge (its body 0.35 m inside it): every
+    // planner's published plan keeps the wide body, at its heading, on the road, where
+    // the car's width would allow 0.375 m more.
+    let body = (16.5, 2.55);
+    let mut configs: Vec<PlannerConfig> = PlannerKind::ALL
+        .iter()
+        .map(|&kind| PlannerConfig {
+            planner: kind,
+            ..Default::default()
+        })
+        .collect();
+    // And the cost that ignores the road, so that only the layer keeps the host on it.
+    configs.push(cost_ignoring_the_road());
+    for c in configs {
+        let kind = c.planner;
+        for (d, vd) in [(4.0f32, 0.3f32), (-4.0, -0.3), (3.6, 0.8), (0.0, 1.2)] {
+            let mut host = vehicle(0, 200.0, d, 22.0);
+            host.state[VD] = vd;
+            (host.length, host.width) = body;
+            let st = states(host, &paper::lane_change().active()[1..]);
+            let (_, t) = plan(&c, &st);
+            assert_well_formed(&t, &c);
+            let edge = c.road.half_width();
+            let worst = t.states[..=t.steps as usize]
+                .iter()
+                .map(|x| x[D].abs() + body_half_width_with_heading(x, &c, body) - edge)
+                .fold(f32::NEG_INFINITY, f32::max);
+            assert!(
+                worst <= 1e-3,
+                "{kind:?}, d0 = {d}: the body reaches {worst} m beyond the edge"
+            );
+        }
+    }
+}
+
 #[test]
 fn a_follower_in_the_host_lane_is_the_follower_s_business() {
     // A car closing fast from behind in the host's lane: RSS makes it responsible; the
@@ -424,6 +507,8 @@ fn arb_vehicle(id: u32) -> impl Strategy<Value = WireVehicle> {
             social_awareness: 0.5,
             desired_speed: 0.0,
             state: [s, d, v, vd, a, 0.0],
+            length: 0.0,
+            width: 0.0,
         })
 }
 

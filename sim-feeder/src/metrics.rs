@@ -1,18 +1,21 @@
 //! Metrics of a run (the keys of `summary.json`), from the recorded states, the executed
 //! inputs and the received plans.
 //!
-//! Geometry: cars are oriented boxes of 4.8 m x 1.8 m ([`Footprint::CAR`]) centred on
-//! `(s, d)` with heading `atan2(d', s')` (0 below 0.5 m/s, where the heading of a noisy
-//! standstill means nothing). The road is straight, so Frenet coordinates are Cartesian.
+//! Geometry: vehicles are oriented boxes of their own length and width (`states.csv`'s
+//! `length` and `width`; 4.8 m x 1.8 m, [`Footprint::CAR`], where a recording has none)
+//! centred on `(s, d)` with heading `atan2(d', s')` (0 below 0.5 m/s, where the heading of
+//! a noisy standstill means nothing). The road is straight, so Frenet coordinates are
+//! Cartesian. "Half widths" and "half lengths" below are the host's and the other's,
+//! summed (for two 4.8 m x 1.8 m cars: 1.8 m and 4.8 m).
 //!
 //! | key | definition |
 //! | --- | --- |
 //! | `collisions` | contact episodes involving the host: per other vehicle, maximal runs of steps in which the boxes overlap |
 //! | `collisions_at_fault`, `collisions_not_at_fault`, `collision_kinds` | the episodes split by who caused them ([`CollisionKind`], judged at the first step of contact) |
-//! | `min_safety_distance_m` | C17: min over steps of the centre distance to the nearest vehicle *in conflict* (lateral centre separation < car width + 1 m); null if none ever was |
+//! | `min_safety_distance_m` | C17: min over steps of the centre distance to the nearest vehicle *in conflict* (lateral centre separation < half widths + 1 m); null if none ever was |
 //! | `min_center_distance_m` | min centre distance to any vehicle |
 //! | `min_footprint_clearance_m` | min distance between the host's box and any other (0 in contact) |
-//! | `min_bumper_gap_m` | vehicles in line (lateral separation < car width): min of abs(ds) - car length, ahead or behind |
+//! | `min_bumper_gap_m` | vehicles in line (lateral separation < half widths): min of abs(ds) - half lengths, ahead or behind |
 //! | `min_time_headway_s` | vehicles in line ahead: bumper gap / host speed (host faster than 0.1 m/s) |
 //! | `min_ttc_s` | vehicles in line closing in: bumper gap (>= 0) / closing speed, ahead (host faster) or behind (follower faster) |
 //! | `time_in_warning_s` | time whose safety distance lies in [8, 15) m (dt per recorded state) |
@@ -21,7 +24,7 @@
 //! | `lane_changes` | changes of the lane whose centre band (+-1.875 m) holds the host's centre |
 //! | `lane_changes_per_km` | `lane_changes` per km the host drove (its s at the end minus at the start) |
 //! | `lane_change_reversals` | lane changes back to the lane left less than 10 s before ([`REVERSAL_S`]); `lane_change_reversals_forced` counts those with a safety override between the two changes |
-//! | `time_below_rss_s` | time with the leader in line (the nearest vehicle ahead with lateral centre separation < car width) closer, bumper to bumper, than the RSS safe distance ([`rss_safe_gap`], [`RSS`]), outside cut-ins (the leader in another lane [`CUT_IN_S`] before, or closer than that distance ever since such a cut-in) |
+//! | `time_below_rss_s` | time with the leader in line (the nearest vehicle ahead with lateral centre separation < half widths) closer, bumper to bumper, than the RSS safe distance ([`rss_safe_gap`], [`RSS`]), outside cut-ins (the leader in another lane [`CUT_IN_S`] before, or closer than that distance ever since such a cut-in) |
 //! | `min_rss_margin_m` | min over the same steps of bumper gap minus RSS safe distance (negative: closer than RSS allows); null if never a leader in line |
 //! | `min_steady_headway_s` | min time headway to the leader in line in steady following: outside cut-ins, the host in its lane for [`CUT_IN_S`], speeds within 1 m/s, abs(s'') of the host < 0.5 m/s^2; null if never |
 //! | `final_lane` | that lane at the end: `right`, `center`, `left` |
@@ -64,7 +67,7 @@ impl Footprint {
     };
 }
 
-/// Lateral margin of C17 added to the car width for "in conflict", m.
+/// Lateral margin of C17 added to the half widths for "in conflict", m.
 pub const CONFLICT_MARGIN_M: f32 = 1.0;
 /// Safety distance below which it is critical (model.md section 8), m.
 pub const CRITICAL_M: f32 = 8.0;
@@ -113,7 +116,8 @@ pub fn rss_safe_gap(v_rear: f64, v_front: f64, p: &RssParams) -> f64 {
 
 /// Who caused a contact, judged at its first step from the two cars' relative position,
 /// lateral motion and lane history. A contact is longitudinal when the centres are
-/// further apart along the road than across it, each measured in car lengths and widths.
+/// further apart along the road than across it, each measured in half lengths and half
+/// widths.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionKind {
@@ -256,15 +260,15 @@ fn point_segment(p: P, a: P, b: P) -> f64 {
     (c[0] * c[0] + c[1] * c[1]).sqrt()
 }
 
-/// Whether the boxes of two cars overlap (separating axis test).
-pub fn boxes_overlap(a: &State, b: &State, fp: &Footprint) -> bool {
-    polys_overlap(&corners(a, fp), &corners(b, fp))
+/// Whether the boxes of two vehicles overlap (separating axis test).
+pub fn boxes_overlap(a: &State, fa: &Footprint, b: &State, fb: &Footprint) -> bool {
+    polys_overlap(&corners(a, fa), &corners(b, fb))
 }
 
-/// Distance between the boxes of two cars, m; 0 when they overlap.
-pub fn footprint_clearance(a: &State, b: &State, fp: &Footprint) -> f64 {
-    let pa = corners(a, fp);
-    let pb = corners(b, fp);
+/// Distance between the boxes of two vehicles, m; 0 when they overlap.
+pub fn footprint_clearance(a: &State, fa: &Footprint, b: &State, fb: &Footprint) -> f64 {
+    let pa = corners(a, fa);
+    let pb = corners(b, fb);
     if polys_overlap(&pa, &pb) {
         return 0.0;
     }
@@ -300,21 +304,31 @@ fn min_opt(a: Option<f64>, b: f64) -> Option<f64> {
     Some(a.map_or(b, |a| a.min(b)))
 }
 
-/// Safety quantities of the host `h` against the others (`others` excludes the host).
-pub fn step_safety(h: &State, others: &[State], fp: &Footprint) -> StepSafety {
+/// The half lengths and half widths of two bodies, summed, m.
+pub fn half_sums(a: &Footprint, b: &Footprint) -> (f64, f64) {
+    (
+        0.5 * (f64::from(a.length) + f64::from(b.length)),
+        0.5 * (f64::from(a.width) + f64::from(b.width)),
+    )
+}
+
+/// Safety quantities of the host `h` with body `hf` against the others (`others`, with
+/// their bodies, excludes the host).
+pub fn step_safety(h: &State, hf: &Footprint, others: &[(State, Footprint)]) -> StepSafety {
     let mut out = StepSafety::default();
-    let conflict_width = f64::from(fp.width + CONFLICT_MARGIN_M);
-    for o in others {
+    for (o, of) in others {
+        let (half_l, half_w) = half_sums(hf, of);
         let ds = f64::from(o[S]) - f64::from(h[S]);
         let dd = f64::from(o[D]) - f64::from(h[D]);
         let centre = ds.hypot(dd);
         out.center_distance = min_opt(out.center_distance, centre);
-        out.footprint_clearance = min_opt(out.footprint_clearance, footprint_clearance(h, o, fp));
-        if dd.abs() < conflict_width {
+        out.footprint_clearance =
+            min_opt(out.footprint_clearance, footprint_clearance(h, hf, o, of));
+        if dd.abs() < half_w + f64::from(CONFLICT_MARGIN_M) {
             out.safety_distance = min_opt(out.safety_distance, centre);
         }
-        if dd.abs() < f64::from(fp.width) {
-            let gap = ds.abs() - f64::from(fp.length);
+        if dd.abs() < half_w {
+            let gap = ds.abs() - half_l;
             out.bumper_gap = min_opt(out.bumper_gap, gap);
             let (vh, vo) = (f64::from(h[VS]), f64::from(o[VS]));
             let closing = if ds > 0.0 { vh - vo } else { vo - vh };
@@ -479,7 +493,9 @@ struct Prediction {
 /// Collects a run's metrics step by step.
 #[derive(Debug)]
 pub struct Metrics {
+    /// The body of a vehicle without one in `bodies`.
     fp: Footprint,
+    bodies: BTreeMap<u32, Footprint>,
     dt: f64,
     lanes: planner_core::config::RoadConfig,
     host_id: u32,
@@ -517,7 +533,8 @@ pub struct Metrics {
 }
 
 impl Metrics {
-    /// For a run with step `dt` on `road`, host `host_id`.
+    /// For a run with step `dt` on `road`, host `host_id`; every vehicle's body is `fp`
+    /// unless [`Self::with_bodies`] says otherwise.
     pub fn new(
         dt: f32,
         road: planner_core::config::RoadConfig,
@@ -526,6 +543,7 @@ impl Metrics {
     ) -> Self {
         Self {
             fp,
+            bodies: BTreeMap::new(),
             // f32 steps to the microsecond (0.1f32 is 0.1 s, not 0.100000001 s).
             dt: (f64::from(dt) * 1e6).round() / 1e6,
             lanes: road,
@@ -562,6 +580,18 @@ impl Metrics {
         }
     }
 
+    /// The bodies of these vehicles (by id).
+    #[must_use]
+    pub fn with_bodies(mut self, bodies: BTreeMap<u32, Footprint>) -> Self {
+        self.bodies = bodies;
+        self
+    }
+
+    /// Vehicle `id`'s body.
+    pub fn body(&self, id: u32) -> Footprint {
+        self.bodies.get(&id).copied().unwrap_or(self.fp)
+    }
+
     /// Observes the true states of step `step` (`vehicles` as `(id, state)`, the host
     /// among them) and returns the pairs of ids whose contact began now (the host's pairs
     /// first in each pair).
@@ -571,12 +601,13 @@ impl Metrics {
         let Some(&(_, h)) = vehicles.iter().find(|(id, _)| *id == self.host_id) else {
             return new_contacts;
         };
-        let others: Vec<State> = vehicles
+        let hf = self.body(self.host_id);
+        let others: Vec<(State, Footprint)> = vehicles
             .iter()
             .filter(|(id, _)| *id != self.host_id)
-            .map(|(_, x)| *x)
+            .map(|(id, x)| (*x, self.body(*id)))
             .collect();
-        let s = step_safety(&h, &others, &self.fp);
+        let s = step_safety(&h, &hf, &others);
         let fold = |a: Option<f64>, b: Option<f64>| match (a, b) {
             (Some(a), Some(b)) => Some(a.min(b)),
             (a, None) => a,
@@ -604,7 +635,7 @@ impl Metrics {
                 let (a, xa) = vehicles[i];
                 let (b, xb) = vehicles[j];
                 let key = (a.min(b), a.max(b));
-                let now = boxes_overlap(&xa, &xb, &self.fp);
+                let now = boxes_overlap(&xa, &self.body(a), &xb, &self.body(b));
                 let before = self.contact.get(&key).copied().unwrap_or(false);
                 if now && !before {
                     if a == self.host_id || b == self.host_id {
@@ -621,7 +652,7 @@ impl Metrics {
                 self.contact.insert(key, now);
             }
         }
-        if body_beyond_edge(&h, &self.fp, self.lanes.half_width()) {
+        if body_beyond_edge(&h, &hf, self.lanes.half_width()) {
             self.off_road_s += self.dt;
         }
         self.host_track.push(h);
@@ -664,8 +695,8 @@ impl Metrics {
     fn classify(&self, step: usize, h: &State, other: u32, xo: &State) -> CollisionKind {
         let ds = f64::from(xo[S] - h[S]);
         let dd = f64::from(xo[D] - h[D]);
-        let longitudinal =
-            ds.abs() / f64::from(self.fp.length) >= dd.abs() / f64::from(self.fp.width);
+        let (half_l, half_w) = half_sums(&self.body(self.host_id), &self.body(other));
+        let longitudinal = ds.abs() / half_l >= dd.abs() / half_w;
         let host_lane = self.lanes.lane_of(h[D]);
         if longitudinal {
             if ds < 0.0 {
@@ -702,11 +733,12 @@ impl Metrics {
 
     /// The RSS distance and the steady-following headway to the leader in line.
     fn observe_following(&mut self, step: usize, h: &State, vehicles: &[(u32, State)]) {
-        let width = f64::from(self.fp.width);
+        let hf = self.body(self.host_id);
         let leader = vehicles
             .iter()
             .filter(|(id, x)| {
-                *id != self.host_id && x[S] > h[S] && f64::from(x[D] - h[D]).abs() < width
+                let half_w = half_sums(&hf, &self.body(*id)).1;
+                *id != self.host_id && x[S] > h[S] && f64::from(x[D] - h[D]).abs() < half_w
             })
             .min_by(|a, b| a.1[S].total_cmp(&b.1[S]));
         let Some(&(id, l)) = leader else {
@@ -715,7 +747,7 @@ impl Metrics {
         };
         self.unsafe_since.retain(|k, _| *k == id);
         let host_lane = self.lanes.lane_of(h[D]);
-        let gap = f64::from(l[S] - h[S]) - f64::from(self.fp.length);
+        let gap = f64::from(l[S] - h[S]) - half_sums(&hf, &self.body(id)).0;
         let (vh, vl) = (f64::from(h[VS]), f64::from(l[VS]));
         let margin = gap - rss_safe_gap(vh, vl, &RSS);
         // RSS's blame time: the unsafe distance began with a cut-in, and until it is
@@ -1021,7 +1053,12 @@ mod tests {
 
     /// Runs hand-made tracks (host id 0) through the metrics.
     fn run(tracks: &[(u32, Vec<State>)]) -> Summary {
-        let mut m = Metrics::new(0.1, RoadConfig::default(), 0, FP);
+        run_with(tracks, BTreeMap::new())
+    }
+
+    /// [`run`] with these bodies (the others 4.8 m x 1.8 m).
+    fn run_with(tracks: &[(u32, Vec<State>)], bodies: BTreeMap<u32, Footprint>) -> Summary {
+        let mut m = Metrics::new(0.1, RoadConfig::default(), 0, FP).with_bodies(bodies);
         let n = tracks[0].1.len();
         for k in 0..n {
             let vs: Vec<(u32, State)> = tracks.iter().map(|(id, t)| (*id, t[k])).collect();
@@ -1036,18 +1073,35 @@ mod tests {
 
     #[test]
     fn boxes_and_clearance() {
-        assert!(boxes_overlap(&x(0.0, 0.0, 20.0), &x(4.7, 0.0, 20.0), &FP));
-        assert!(!boxes_overlap(&x(0.0, 0.0, 20.0), &x(4.9, 0.0, 20.0), &FP));
+        assert!(boxes_overlap(
+            &x(0.0, 0.0, 20.0),
+            &FP,
+            &x(4.7, 0.0, 20.0),
+            &FP
+        ));
+        assert!(!boxes_overlap(
+            &x(0.0, 0.0, 20.0),
+            &FP,
+            &x(4.9, 0.0, 20.0),
+            &FP
+        ));
         assert!(
-            (footprint_clearance(&x(0.0, 0.0, 20.0), &x(10.0, 0.0, 20.0), &FP) - 5.2).abs() < 1e-6
+            (footprint_clearance(&x(0.0, 0.0, 20.0), &FP, &x(10.0, 0.0, 20.0), &FP) - 5.2).abs()
+                < 1e-6
         );
         assert!(
-            (footprint_clearance(&x(0.0, 0.0, 20.0), &x(0.0, 3.75, 20.0), &FP) - 1.95).abs() < 1e-6
+            (footprint_clearance(&x(0.0, 0.0, 20.0), &FP, &x(0.0, 3.75, 20.0), &FP) - 1.95).abs()
+                < 1e-6
         );
         // A car turning (heading 10 degrees) reaches further sideways.
         let turning = [0.0, 1.9, 20.0, 20.0 * 10f32.to_radians().tan(), 0.0, 0.0];
-        assert!(boxes_overlap(&x(0.0, 0.0, 20.0), &turning, &FP));
-        assert!(!boxes_overlap(&x(0.0, 0.0, 20.0), &x(0.0, 1.9, 20.0), &FP));
+        assert!(boxes_overlap(&x(0.0, 0.0, 20.0), &FP, &turning, &FP));
+        assert!(!boxes_overlap(
+            &x(0.0, 0.0, 20.0),
+            &FP,
+            &x(0.0, 1.9, 20.0),
+            &FP
+        ));
     }
 
     #[test]
@@ -1105,6 +1159,35 @@ mod tests {
             (1, straight(140.0, 0.0, 25.0, 2)),
         ]);
         assert_eq!(s.min_ttc_s, None);
+    }
+
+    #[test]
+    fn every_vehicle_is_measured_with_its_own_body() {
+        let truck = Footprint {
+            length: 16.5,
+            width: 2.55,
+        };
+        // The same tracks as above behind a 16.5 m truck: the gap is 5.85 m shorter
+        // (half of 16.5 - 4.8), the conflict band 0.375 m wider.
+        let tracks = [
+            (0, straight(100.0, 0.0, 25.0, 2)),
+            (1, straight(140.0, 0.0, 20.0, 2)),
+        ];
+        let s = run_with(&tracks, BTreeMap::from([(1, truck)]));
+        assert!((s.min_bumper_gap_m.unwrap() - (34.7 - 5.85)).abs() < 1e-3);
+        // 1.83 m to the side: clear of a car, in line with (and touching) a truck.
+        let beside = [
+            (0, straight(150.0, 0.0, 25.0, 150)),
+            (1, straight(200.0, -1.83, 15.0, 150)),
+        ];
+        assert_eq!(run(&beside).collisions, 0);
+        let s = run_with(&beside, BTreeMap::from([(1, truck)]));
+        assert_eq!(s.collisions, 1, "the truck's body reaches 1.275 m sideways");
+        // A wide host on a car's track is off the road where a car is not.
+        let edge = [(0, straight(0.0, 4.6, 25.0, 10))];
+        assert_eq!(run(&edge).time_off_road_s, 0.0);
+        let s = run_with(&edge, BTreeMap::from([(0, truck)]));
+        assert!(s.time_off_road_s > 0.9, "{}", s.time_off_road_s);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! | `run.json` | what ran: scenario, seed, planner, traffic, link, planner config file, steps, dt |
 //! | `scenario.toml` | the scenario file as read |
 //! | `planner.toml` | the planner configuration file, if one was given (`replay` uses it) |
-//! | `states.csv` | one row per vehicle and step: `step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control` (true states; the input applied from this step to the next, empty at the last step) |
+//! | `states.csv` | one row per vehicle and step: `step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control,length,width` (true states of the body's centre; the input applied from this step to the next, empty at the last step; the body, m; readers take a file without the last two columns as 4.8 m x 1.8 m cars) |
 //! | `plans.jsonl` | one line per answer to the host's samples: status, reason, B, R, B_bar, R_bar, Phi and grad Phi at the host, equilibrium residuals, rho, fusion residual and energy, candidate costs, maneuver probabilities, what the safety layer did (`safety`: verdict, committed steps, emergency lane, road-clamped steps, the plan's and the published conflict), the output digest; or the rejection |
 //! | `predictions.jsonl` | one line per host plan: per predicted vehicle its candidates (`[s, d]` per step) with probability > 0 |
 //! | `inputs.jsonl` | every sample that reached a planner, exactly (floats as IEEE-754 bit patterns), with the digest of its answer: what `replay` feeds back |
@@ -89,7 +89,7 @@ impl Recorder {
             let mut states = create(dir, "states.csv")?;
             writeln!(
                 states,
-                "step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control"
+                "step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control,length,width"
             )?;
             let mut timing = create(dir, "timing.csv")?;
             writeln!(timing, "n,step,planner_for,compute_ms")?;
@@ -138,7 +138,11 @@ impl Recorder {
             Some(u) => write!(w, "{},{},", u[0], u[1])?,
             None => write!(w, ",,")?,
         }
-        writeln!(w, "{},{}", row.lane, row.control)?;
+        writeln!(
+            w,
+            "{},{},{},{}",
+            row.lane, row.control, row.body.0, row.body.1
+        )?;
         Ok(())
     }
 
@@ -304,8 +308,10 @@ pub struct StateRow<'a> {
     pub input: Option<[f32; 2]>,
     /// Lane index of the centre.
     pub lane: usize,
-    /// `planner`, `stop_in_lane`, `idm`, `lane_change`, `iupf`.
+    /// `planner`, `stop_in_lane`, `idm`, `lane_change`, `iupf`, `replay`.
     pub control: &'a str,
+    /// Body length and width, m.
+    pub body: (f32, f32),
 }
 
 fn answer_to_json(a: &Answer) -> Value {
@@ -339,6 +345,7 @@ pub fn sample_to_json(s: &VehicleStates) -> Value {
                 v.desired_speed,
             ];
             f.extend_from_slice(&v.state);
+            f.extend_from_slice(&[v.length, v.width]);
             json!([v.id, v.style, bits(&f)])
         })
         .collect();
@@ -371,7 +378,7 @@ pub fn sample_from_json(v: &Value) -> Option<Box<VehicleStates>> {
             .iter()
             .map(|b| b.as_u64().map(|b| f32::from_bits(b as u32)))
             .collect::<Option<_>>()?;
-        if f.len() != 10 {
+        if f.len() != 12 {
             return None;
         }
         let w = WireVehicle {
@@ -382,6 +389,8 @@ pub fn sample_from_json(v: &Value) -> Option<Box<VehicleStates>> {
             social_awareness: f[2],
             desired_speed: f[3],
             state: [f[4], f[5], f[6], f[7], f[8], f[9]],
+            length: f[10],
+            width: f[11],
         };
         s.push(w).ok()?;
     }
@@ -475,6 +484,8 @@ mod tests {
             social_awareness: 0.5,
             desired_speed: 30.0,
             state: [200.0, -0.0, f32::NAN, f32::INFINITY, 1e-30, 0.3],
+            length: 16.5,
+            width: f32::NAN,
         };
         s.push(v).unwrap();
         let text = sample_to_json(&s).to_string();
@@ -485,5 +496,7 @@ mod tests {
             assert_eq!(back.vehicles[0].state[i].to_bits(), v.state[i].to_bits());
         }
         assert_eq!(back.vehicles[0].aggressiveness.to_bits(), 0.1f32.to_bits());
+        assert_eq!(back.vehicles[0].length, 16.5);
+        assert!(back.vehicles[0].width.is_nan());
     }
 }

@@ -81,7 +81,7 @@ pub fn summarize(dir: &Path) -> Result<Summary> {
             dir.join("states.csv").display()
         );
     };
-    let mut m = Metrics::new(dt as f32, rec.road, host, rec.fp);
+    let mut m = Metrics::new(dt as f32, rec.road, host, rec.fp).with_bodies(rec.bodies());
     let jerks = host_jerks(dir)?;
     let mut prev_acc: Option<[f32; 2]> = None;
     for st in &rec.steps {

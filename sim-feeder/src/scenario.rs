@@ -57,6 +57,8 @@
 //! desired_speed = 30.0              # m/s; default: the style's; 0: the vehicle stands
 //!                                   # (it brakes to a stop at 3 m/s^2 and stays; traffic only)
 //! lane_changes = true               # MOBIL may change this vehicle's lane (traffic only)
+//! length = 4.8                      # body, m ([1, 30]), with width ([0.5, 3.5]) or neither:
+//! width = 1.8                       # the planner's dynamics.car_length / car_width
 //! script = [                        # scripted actions (traffic only)
 //!   { action = "brake", at_s = 3.0, decel = 6.0, jerk = 8.0, until_s = 6.0 },
 //!   { action = "change_lane", at_s = 1.0, lane = "center", lateral_jerk = 1.0 },
@@ -84,6 +86,9 @@
 //! style_weights = { conservative = 1.0, aggressive = 1.0, cooperative = 1.0 }
 //! desired_speed_spread = 0.1        # desired speed: style default * (1 +- U(spread))
 //! parameter_spread = 0.3            # continuous parameters: 0.5 +- U(spread)
+//! trucks = 0.0                      # share of the random vehicles that are trucks ([0, 1])
+//! truck = { length = 16.5, width = 2.55, desired_speed = 25.0 }  # their body, m, and
+//!                                   # desired speed, m/s (x (1 +- U(spread)))
 //! ```
 //!
 //! Unknown keys are errors; every number has a range (the checks of [`Scenario::parse`]
@@ -367,6 +372,8 @@ struct VehicleSpec {
     script: Vec<ActionSpec>,
     /// `[t_s, s, d, s', d']` rows: a replayed vehicle ([`Replay`]).
     trajectory: Option<Vec<[f64; 5]>>,
+    length: Option<f32>,
+    width: Option<f32>,
 }
 
 fn half() -> f32 {
@@ -438,6 +445,34 @@ pub struct RandomSpec {
     pub desired_speed_spread: f32,
     /// Spread of the continuous parameters around 0.5.
     pub parameter_spread: f32,
+    /// Share of the vehicles that are trucks ([`TruckSpec`]). Range: [0, 1].
+    pub trucks: f32,
+    /// The trucks.
+    pub truck: TruckSpec,
+}
+
+/// The random trucks' body and desired speed.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TruckSpec {
+    /// Body length, m. Range: [1, 30].
+    pub length: f32,
+    /// Body width, m. Range: [0.5, 3.5].
+    pub width: f32,
+    /// Desired speed before the spread, m/s (a truck's speed limiter: 90 km/h). Range:
+    /// [1, 40].
+    pub desired_speed: f32,
+}
+
+impl Default for TruckSpec {
+    fn default() -> Self {
+        // An EU articulated truck at its largest (16.5 m x 2.55 m).
+        Self {
+            length: 16.5,
+            width: 2.55,
+            desired_speed: 25.0,
+        }
+    }
 }
 
 impl Default for RandomSpec {
@@ -452,6 +487,8 @@ impl Default for RandomSpec {
             style_weights: StyleWeights::default(),
             desired_speed_spread: 0.1,
             parameter_spread: 0.3,
+            trucks: 0.0,
+            truck: TruckSpec::default(),
         }
     }
 }
@@ -622,6 +659,20 @@ pub struct VehicleInit {
     pub script: Vec<(usize, Action)>,
     /// A replayed vehicle's trajectory (it is then neither IDM's nor a planner's).
     pub replay: Option<Replay>,
+    /// Body length and width, m; `None`: the planner configuration's car
+    /// (`dynamics.car_length`, `car_width`, resolved by the world).
+    pub body: Option<(f32, f32)>,
+}
+
+impl VehicleInit {
+    /// Its body, with `car` where the scenario gives none.
+    pub fn footprint(&self, car: crate::metrics::Footprint) -> crate::metrics::Footprint {
+        self.body
+            .map_or(car, |(length, width)| crate::metrics::Footprint {
+                length,
+                width,
+            })
+    }
 }
 
 /// A checked scenario.
@@ -928,6 +979,36 @@ impl Scenario {
                     ),
                 ));
             }
+            let body = match (v.length, v.width) {
+                (None, None) => None,
+                (None, Some(_)) | (Some(_), None) => {
+                    let k = if v.length.is_none() {
+                        "length"
+                    } else {
+                        "width"
+                    };
+                    return Err(bad(
+                        &key(k),
+                        "missing: give a body's length and width together (or neither: the \
+                         planner's car)"
+                            .into(),
+                    ));
+                }
+                (Some(l), Some(w)) => {
+                    for (k, x, (lo, hi)) in [
+                        ("length", l, planner_core::wire::BODY_LENGTH_M),
+                        ("width", w, planner_core::wire::BODY_WIDTH_M),
+                    ] {
+                        if !(x.is_finite() && (lo..=hi).contains(&x)) {
+                            return Err(bad(
+                                &key(k),
+                                format!("must be in [{lo}, {hi}] m, got {x}"),
+                            ));
+                        }
+                    }
+                    Some((l, w))
+                }
+            };
             let stands = v.desired_speed == Some(0.0);
             if stands && v.host {
                 return Err(bad(
@@ -1042,6 +1123,7 @@ impl Scenario {
                 lane_changes: v.lane_changes && replay.is_none(),
                 script,
                 replay,
+                body,
             });
         }
         if vehicles.is_empty() {
@@ -1070,10 +1152,12 @@ impl Scenario {
                 ));
             }
             for j in 0..i {
+                let car = crate::metrics::Footprint::CAR;
                 if crate::metrics::boxes_overlap(
                     &vehicles[i].state,
+                    &vehicles[i].footprint(car),
                     &vehicles[j].state,
-                    &crate::metrics::Footprint::CAR,
+                    &vehicles[j].footprint(car),
                 ) {
                     return Err(bad(
                         &format!("vehicles[{i}]"),
@@ -1165,9 +1249,20 @@ impl Scenario {
         let w = rs.style_weights;
         let total_w = w.conservative + w.aggressive + w.cooperative;
         let mut next_id = out.iter().map(|v| v.id).max().unwrap_or(0) + 1;
-        let fp = crate::metrics::Footprint::CAR;
+        let car = crate::metrics::Footprint::CAR;
         for n in 0..rs.vehicles {
             let mut placed = false;
+            // Drawn only when the scenario has trucks, so that the draws of a scenario
+            // without them are those from before trucks.
+            let truck = rs.trucks > 0.0 && rng.random_range(0.0f32..1.0) < rs.trucks;
+            let fp = if truck {
+                crate::metrics::Footprint {
+                    length: rs.truck.length,
+                    width: rs.truck.width,
+                }
+            } else {
+                car
+            };
             for _attempt in 0..2000 {
                 let lane = rng.random_range(0..self.road.lanes as usize);
                 let s: f32 = rng.random_range(rs.s_min..=rs.s_max);
@@ -1177,7 +1272,9 @@ impl Scenario {
                 // leader: at least min_gap_m, one second of its speed, and the distance
                 // it needs to shed a higher speed at a comfortable 3 m/s^2.
                 let clear = out.iter().all(|v| {
-                    let same_lane = (v.state[1] - d).abs() < self.road.lane_width * 0.5 + fp.width;
+                    let other = v.footprint(car);
+                    let same_lane = (v.state[1] - d).abs()
+                        < self.road.lane_width * 0.5 + 0.5 * (fp.width + other.width);
                     if !same_lane {
                         return true;
                     }
@@ -1189,7 +1286,7 @@ impl Scenario {
                     let closing = (follower_v - leader_v).max(0.0);
                     let needed =
                         rs.min_gap_m.max(follower_v * 1.0) + closing * closing / (2.0 * 3.0);
-                    (v.state[0] - s).abs() - fp.length >= needed
+                    (v.state[0] - s).abs() - 0.5 * (fp.length + other.length) >= needed
                 });
                 if !clear {
                     continue;
@@ -1212,7 +1309,11 @@ impl Scenario {
                 let aggressiveness = spread(&mut rng, 0.5, rs.parameter_spread);
                 let reaction_time = spread(&mut rng, 0.4, rs.parameter_spread);
                 let social_awareness = spread(&mut rng, 0.5, rs.parameter_spread);
-                let base = table.get(style).desired_speed;
+                let base = if truck {
+                    rs.truck.desired_speed
+                } else {
+                    table.get(style).desired_speed
+                };
                 let ds = rs.desired_speed_spread;
                 let factor = if ds > 0.0 {
                     1.0 + rng.random_range(-ds..=ds)
@@ -1231,6 +1332,7 @@ impl Scenario {
                     lane_changes: true,
                     script: vec![],
                     replay: None,
+                    body: truck.then_some((fp.length, fp.width)),
                 });
                 next_id += 1;
                 placed = true;
@@ -1313,6 +1415,19 @@ fn check_random(rs: &RandomSpec, length: f32) -> std::result::Result<(), (String
             "parameter_spread",
             format!("must be in [0, 0.5], got {}", rs.parameter_spread),
         );
+    }
+    if !(rs.trucks.is_finite() && (0.0..=1.0).contains(&rs.trucks)) {
+        return e("trucks", format!("must be in [0, 1], got {}", rs.trucks));
+    }
+    let t = rs.truck;
+    for (k, x, (lo, hi)) in [
+        ("truck.length", t.length, planner_core::wire::BODY_LENGTH_M),
+        ("truck.width", t.width, planner_core::wire::BODY_WIDTH_M),
+        ("truck.desired_speed", t.desired_speed, (1.0, MAX_SPEED)),
+    ] {
+        if !(x.is_finite() && (lo..=hi).contains(&x)) {
+            return e(k, format!("must be in [{lo}, {hi}], got {x}"));
+        }
     }
     Ok(())
 }

@@ -140,11 +140,17 @@ pub fn run<L: PlannerLink>(
     let mut traj = Box::new(Trajectory::ZERO);
     let mut grids = Box::new(FieldGrids::ZERO);
     let mut exec = Executor::new();
-    let fp = Footprint {
-        length: spec.config.dynamics.car_length,
-        width: spec.config.dynamics.car_width,
+    let body_of = |b: &planner_core::dynamics::Body| Footprint {
+        length: b.length,
+        width: b.width,
     };
-    let mut metrics = Metrics::new(dt, sc.road, host_id, fp);
+    let fp = body_of(&world.vehicles[host_index].body);
+    let bodies = world
+        .vehicles
+        .iter()
+        .map(|v| (v.init.id, body_of(&v.body)))
+        .collect();
+    let mut metrics = Metrics::new(dt, sc.road, host_id, fp).with_bodies(bodies);
     let mut inputs = vec![[0.0f32; 2]; n];
     let mut terminated = "duration";
     let mut host_lane = world.lanes.lane_of(world.host_state()[1]);
@@ -286,6 +292,7 @@ pub fn run<L: PlannerLink>(
                 input: (!last).then_some(inputs[i]),
                 lane: world.lanes.lane_of(v.state[1]),
                 control,
+                body: (v.body.length, v.body.width),
             })?;
         }
         let pairs: Vec<(u32, [f32; 6])> = world

@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 
 use planner_core::config::PlannerConfig;
 use planner_core::config::TrafficTable;
-use planner_core::dynamics::{self, AS, D, InputBounds, S, State, VD, VS};
+use planner_core::dynamics::{self, AS, Body, D, InputBounds, S, State, VD, VS};
 use planner_core::styles::Behaviour;
 use planner_core::traffic::{self, Driver, Lanes, TrafficAgent};
 use planner_core::wire::{FLAG_LOCKSTEP, LAYOUT_VERSION, Trajectory, VehicleStates, WireVehicle};
@@ -108,6 +108,8 @@ pub struct Vehicle {
     pub desired_speed: f32,
     /// IDM + MOBIL state (for every vehicle: the host's is used only as others' model of it).
     pub driver: DriverState,
+    /// Its body: the scenario's, or the planner configuration's car (C24).
+    pub body: Body,
 }
 
 /// Something the world reports for the event log.
@@ -157,11 +159,8 @@ impl World {
         iupf_traffic: bool,
         seed: u64,
     ) -> Self {
-        let lanes = Lanes::new(
-            scenario.road,
-            config.dynamics.car_length,
-            config.dynamics.car_width,
-        );
+        let lanes = Lanes::new(scenario.road);
+        let car = Body::of_config(&config.dynamics);
         let dt = scenario.dt;
         let vs: Vec<Vehicle> = vehicles
             .iter()
@@ -191,6 +190,7 @@ impl World {
                     Control::Idm
                 };
                 Vehicle {
+                    body: v.body.map_or(car, |(length, width)| Body { length, width }),
                     init: v.clone(),
                     control,
                     behaviour,
@@ -274,6 +274,8 @@ impl World {
                     v.desired_speed
                 },
                 state: x,
+                length: v.body.length,
+                width: v.body.width,
             };
             // Scenarios hold at most MAX_VEHICLES vehicles (checked when loading).
             let _ = s.push(w);
@@ -301,6 +303,7 @@ impl World {
                     state: v.state,
                     driver,
                     signal,
+                    body: v.body,
                 }
             })
             .collect()

@@ -42,6 +42,8 @@ def parse_args(argv):
     p.add_argument("--baseline", action="store_true", help="SUMO's driver keeps the ego")
     p.add_argument("--hide-desired-speeds", action="store_true",
                    help="send 0 (unknown) as the others' desired speeds: the planner estimates them (C23)")
+    p.add_argument("--trucks", type=float, default=0.0,
+                   help="share of SUMO's traffic that are 16.5 m x 2.55 m trucks, in [0, 1] (default 0)")
     p.add_argument("--host-binary", default="target/release/planner-host")
     p.add_argument("--host-config", default="configs/host.toml")
     p.add_argument("--sim-feeder", default=None, help="sim-feeder binary: writes summary.json")
@@ -53,6 +55,8 @@ def parse_args(argv):
         p.error(f"--duration-s: must be in [1, 3600], got {a.duration_s}")
     if not 0 <= a.warmup_s <= 600:
         p.error(f"--warmup-s: must be in [0, 600], got {a.warmup_s}")
+    if not 0 <= a.trucks <= 1:
+        p.error(f"--trucks: must be in [0, 1], got {a.trucks}")
     return a
 
 
@@ -72,7 +76,8 @@ def sweep(prefix_name):
 def main(argv=None):
     a = parse_args(argv)
     ep = Episode(out=a.out, seed=a.seed, density=a.density, duration_s=a.duration_s,
-                 warmup_s=a.warmup_s, baseline=a.baseline, hide_desired_speeds=a.hide_desired_speeds)
+                 warmup_s=a.warmup_s, baseline=a.baseline, hide_desired_speeds=a.hide_desired_speeds,
+                 trucks=a.trucks)
     if a.baseline:
         counts = run_episode(ep)
     else:

@@ -34,8 +34,17 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 from iupf_client.sumo import LENGTH as CAR_LENGTH, WIDTH as CAR_WIDTH  # noqa: E402
 
 
+def _body(r):
+    """A row's body (length, width); the car's in a recording without them."""
+    if r.get("length") and r.get("width"):
+        return float(r["length"]), float(r["width"])
+    return CAR_LENGTH, CAR_WIDTH
+
+
 def headways(rec):
-    """Time headways of the host to its leader in line, every step (host above 1 m/s)."""
+    """Time headways of the host to its leader in line, every step (host above 1 m/s),
+    bumper to bumper with each vehicle's own body (in line: the lateral centre
+    separation below the two half widths)."""
     steps = {}
     with open(os.path.join(rec, "states.csv"), newline="") as f:
         for r in csv.DictReader(f):
@@ -48,10 +57,12 @@ def headways(rec):
         hs, hd, hv = float(host["s"]), float(host["d"]), float(host["vs"])
         if hv <= 1.0:
             continue
-        ahead = [float(r["s"]) - hs for r in rows if r["role"] != "host"
-                 and float(r["s"]) > hs and abs(float(r["d"]) - hd) < CAR_WIDTH]
+        hl, hw = _body(host)
+        ahead = [(float(r["s"]) - hs, _body(r)) for r in rows if r["role"] != "host"
+                 and float(r["s"]) > hs and abs(float(r["d"]) - hd) < 0.5 * (hw + _body(r)[1])]
         if ahead:
-            out.append((min(ahead) - CAR_LENGTH) / hv)
+            ds, (ll, _) = min(ahead)
+            out.append((ds - 0.5 * (hl + ll)) / hv)
     return out
 
 
@@ -73,6 +84,8 @@ def main(argv=None):
     p.add_argument("--host-binary", default="target/release/planner-host")
     p.add_argument("--hide-desired-speeds", action="store_true",
                    help="the planner is not told SUMO's desired speeds (0: estimated, docs/model.md C23)")
+    p.add_argument("--trucks", type=float, default=0.0,
+                   help="share of SUMO's traffic that are trucks (16.5 m x 2.55 m), in [0, 1] (default 0)")
     a = p.parse_args(argv)
     try:
         densities = [float(x) for x in a.densities.split(",")]
@@ -96,6 +109,8 @@ def main(argv=None):
                     cmd.append("--baseline")
                 if a.hide_desired_speeds:
                     cmd.append("--hide-desired-speeds")
+                if a.trucks > 0:
+                    cmd += ["--trucks", str(a.trucks)]
                 r = subprocess.run(cmd, capture_output=True, text=True)
                 if r.returncode != 0:
                     sys.exit(f"sumo_table: {' '.join(cmd)} failed:\n{r.stdout}\n{r.stderr}")

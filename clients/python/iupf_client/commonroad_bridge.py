@@ -1,8 +1,9 @@
 """CommonRoad round trip: a recording as a CommonRoad scenario, checked by CommonRoad.
 
 :func:`export` writes any full recording of ``sim-feeder run`` or of the SUMO bridge
-(``run.json``, ``scenario.toml``, ``states.csv``; the dimensions from
-``planner_resolved.toml`` when it is there) as two CommonRoad files:
+(``run.json``, ``scenario.toml``, ``states.csv`` with each vehicle's body; a recording
+without the ``length`` and ``width`` columns takes the car of ``planner_resolved.toml``,
+else 4.8 m x 1.8 m) as two CommonRoad files:
 
 * ``<id>.xml``: the scenario and its planning problem. The road is straight along +x, so
   Frenet coordinates are Cartesian (``x = s``, ``y = d``, the body centre, ``d`` positive
@@ -10,15 +11,16 @@
   right as in ``sim-feeder`` (lanelet ``i + 1`` is lane ``i``), each adjacent to its
   neighbours in the same direction, from 100 m behind the rearmost recorded position to
   100 m beyond the foremost one (the ends of the road are not the planner's boundary).
-  Every vehicle but the host is a dynamic obstacle (a car) whose trajectory prediction is
-  its recorded one. The host is the planning problem (its initial state; the goal is the
+  Every vehicle but the host is a dynamic obstacle (a car; a truck from
+  ``TRUCK_MIN_LENGTH_M`` long) with its own body, whose trajectory prediction is its
+  recorded one. The host is the planning problem (its initial state; the goal is the
   recording's last time step).
 * ``<id>_solution.xml``: the host's recorded trajectory as the problem's solution, point
   mass model (``PM``: position, ``velocity`` along x, ``velocity_y``).
 
 Orientation is that of the metrics (``sim-feeder``'s ``metrics.rs``): ``atan2(d', s')``,
 0 below 0.5 m/s, where the heading of a noisy standstill means nothing; every body is the
-recorded car's box (length and width along and across that heading).
+vehicle's recorded box (length and width along and across that heading).
 
 :func:`check` runs CommonRoad's own checkers (``commonroad-drivability-checker``) on what
 :func:`export` wrote: at every time step the host's oriented box against each obstacle's
@@ -37,7 +39,9 @@ CommonRoad benchmark convention; ``trajectory`` rows of ``configs/scenarios``). 
 cannot represent is an error naming the lanelet, obstacle or problem: curved or
 slanted lanelets, intersections, lanes of different widths, more than 3 lanes or 63
 other vehicles, obstacles that appear after the first time step or drive toward -x,
-non-vehicle obstacles. The mapping: ``s = x - x0`` (x0 the road's start), ``d = y -
+non-vehicle obstacles, obstacles whose shape is not a rectangle of a body the planner takes
+(``BODY_LENGTH_M`` x ``BODY_WIDTH_M``). Each obstacle keeps its rectangle's length and
+width (``length``, ``width`` of its vehicle); the host is the planner's car. The mapping: ``s = x - x0`` (x0 the road's start), ``d = y -
 y_mid`` (the middle of the outer edges), velocity ``(v cos(theta), v sin(theta))`` (or
 a point mass's ``velocity``, ``velocity_y``). A vehicle's rows end before it leaves the
 road (after its last row a replay goes on at that row's velocity); static obstacles of a
@@ -70,6 +74,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
+from . import wire
 from .errors import RecordingError
 from .selection import lane_of
 
@@ -79,6 +84,8 @@ STANDSTILL_MPS = 0.5
 ROAD_MARGIN_M = 100.0
 #: Decimals written (the file writer's default, 4, rounds a 0.05 mm overlap away).
 DECIMALS = 6
+#: An exported obstacle this long or longer is a CommonRoad ``TRUCK``, m.
+TRUCK_MIN_LENGTH_M = 7.0
 
 
 def _toml(path: str) -> dict:
@@ -119,11 +126,15 @@ class Recording:
     dt: float
     lanes: int
     lane_width: float
+    #: The host's body, m.
     length: float
     width: float
     host_id: int
     #: Per vehicle id, its rows in step order.
     tracks: Dict[int, List[Row]] = field(default_factory=dict)
+    #: Per vehicle id, its body ``(length, width)`` (``states.csv``'s columns; the
+    #: recording's car where it has none).
+    bodies: Dict[int, Tuple[float, float]] = field(default_factory=dict)
 
     @property
     def half_width(self) -> float:
@@ -172,6 +183,7 @@ def read_recording(rec: str) -> Recording:
             "SUMO bridge; `compare` and `batch` keep only summaries)"
         )
     tracks: Dict[int, List[Row]] = {}
+    bodies: Dict[int, Tuple[float, float]] = {}
     host: Optional[int] = None
     need = ("step", "id", "role", "s", "d", "vs", "vd", "as")
     with open(states, newline="") as f:
@@ -194,6 +206,17 @@ def read_recording(rec: str) -> Recording:
                 raise RecordingError(f"{states}:{line}: {e}") from e
             if not all(math.isfinite(v) for v in (row.s, row.d, row.vs, row.vd, row.acc)):
                 raise RecordingError(f"{states}:{line}: a state is not finite")
+            if vid not in bodies:
+                if r.get("length") and r.get("width"):
+                    try:
+                        body = (float(r["length"]), float(r["width"]))
+                    except ValueError as e:
+                        raise RecordingError(f"{states}:{line}: length/width: {e}") from e
+                    if not all(math.isfinite(v) and v > 0.0 for v in body):
+                        raise RecordingError(f"{states}:{line}: a body's length and width must be > 0 m, got {body}")
+                else:
+                    body = (length, width)
+                bodies[vid] = body
             if r["role"] == "host":
                 if host is not None and host != vid:
                     raise RecordingError(f"{states}:{line}: a second host (ids {host} and {vid})")
@@ -210,10 +233,11 @@ def read_recording(rec: str) -> Recording:
         dt=dt,
         lanes=lanes,
         lane_width=lane_width,
-        length=length,
-        width=width,
+        length=bodies[host][0],
+        width=bodies[host][1],
         host_id=host,
         tracks=tracks,
+        bodies=bodies,
     )
 
 
@@ -291,8 +315,6 @@ def export(rec_dir: str, out_dir: str) -> Tuple[str, str]:
     sid = scenario_id(rec)
     scenario = Scenario(dt=rec.dt, scenario_id=sid, author="iupf sim-feeder", source="iupf recording")
     scenario.add_objects(_lanelets(rec))
-    shape = Rectangle(length=rec.length, width=rec.width)
-
     def initial(r: Row) -> InitialState:
         return InitialState(
             time_step=r.step,
@@ -318,12 +340,14 @@ def export(rec_dir: str, out_dir: str) -> Tuple[str, str]:
             )
             for r in track[1:]
         ]
+        length, width = rec.bodies[vid]
+        shape = Rectangle(length=length, width=width)
         prediction = TrajectoryPrediction(Trajectory(track[1].step, states), shape) if states else None
         # CommonRoad's ids are unique over the whole scenario: lanelets take 1..=lanes.
         scenario.add_objects(
             DynamicObstacle(
                 obstacle_id=1000 + vid,
-                obstacle_type=ObstacleType.CAR,
+                obstacle_type=ObstacleType.TRUCK if length >= TRUCK_MIN_LENGTH_M else ObstacleType.CAR,
                 obstacle_shape=shape,
                 initial_state=initial(track[0]),
                 prediction=prediction,
@@ -577,6 +601,7 @@ def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None,
     """Writes the CommonRoad scenario ``xml`` (one planning problem) as the ``sim-feeder``
     scenario ``out_toml``; :class:`RecordingError` for what it cannot represent."""
     from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.geometry.shape import Rectangle
     from commonroad.prediction.prediction import TrajectoryPrediction
     from commonroad.scenario.obstacle import StaticObstacle
 
@@ -643,6 +668,15 @@ def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None,
         elif pred is not None:
             raise RecordingError(f"{xml}: obstacle {oid}: a {type(pred).__name__} is not a trajectory to replay")
         stands = isinstance(o, StaticObstacle)
+        shape = o.obstacle_shape
+        if not isinstance(shape, Rectangle):
+            raise RecordingError(
+                f"{xml}: obstacle {oid}: a {type(shape).__name__} shape: only rectangles (a vehicle's body) are supported"
+            )
+        body = (float(shape.length), float(shape.width))
+        for k, x, (lo, hi) in (("length", body[0], wire.BODY_LENGTH_M), ("width", body[1], wire.BODY_WIDTH_M)):
+            if not lo <= x <= hi:
+                raise RecordingError(f"{xml}: obstacle {oid}: its {k} {x:g} m is not in [{lo:g}, {hi:g}] m")
         rows = []
         for st in states:
             s_, d_, vs, vd = frenet(st, f"obstacle {oid} at time step {st.time_step}")
@@ -659,12 +693,12 @@ def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None,
             rows.append([round(t, 9), s_, d_, max(vs, 0.0), vd])
         last_t = max(last_t, rows[-1][0])
         speeds = [r[3] for r in rows]
-        vehicles.append((oid, rows, max(sum(speeds) / len(speeds), 0.1)))
+        vehicles.append((oid, rows, max(sum(speeds) / len(speeds), 0.1), body))
     if len(vehicles) + 1 > CAPACITY:
         raise RecordingError(f"{xml}: {len(vehicles)} obstacles and the host exceed the planner's capacity of {CAPACITY} vehicles")
     host_id = int(problem.planning_problem_id)
-    if any(oid == host_id for oid, _, _ in vehicles):
-        host_id = max(oid for oid, _, _ in vehicles) + 1
+    if any(oid == host_id for oid, _, _, _ in vehicles):
+        host_id = max(oid for oid, _, _, _ in vehicles) + 1
         notes.append(f"the host takes id {host_id} (the problem's id is an obstacle's)")
     if duration_s is None:
         duration_s = (goal_end - t0) * dt if goal_end is not None and goal_end > t0 else last_t
@@ -706,13 +740,15 @@ def import_scenario(xml: str, out_toml: str, duration_s: Optional[float] = None,
         out.append(f"accel = {f(acc)}")
     if desired_host is not None and 0.0 < desired_host <= 40.0:
         out.append(f"desired_speed = {f(desired_host)}")
-    for oid, rows, desired in vehicles:
+    for oid, rows, desired, (blen, bwid) in vehicles:
         out += [
             "",
             "[[vehicles]]",
             f"id = {oid}",
             'style = "cooperative"',
             f"desired_speed = {f(min(desired, 40.0))}  # its mean recorded speed",
+            f"length = {f(blen)}",
+            f"width = {f(bwid)}",
             "trajectory = [",
         ]
         out += ["  [" + ", ".join(f(v) for v in r) + "]," for r in rows]

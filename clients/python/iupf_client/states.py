@@ -6,18 +6,23 @@ A vehicle is either a ``dict``::
      "style": "cooperative",                             # default
      "aggressiveness": 0.5, "reaction_time": 0.5,        # defaults, each in [0, 1]
      "social_awareness": 0.5,
-     "desired_speed": 0.0}                               # m/s, 0: unknown (the host: its
+     "desired_speed": 0.0,                               # m/s, 0: unknown (the host: its
                                                          # style's; the others: estimated, C23)
+     "length": 0.0, "width": 0.0}                        # body, m, 0: unknown (the planner's
+                                                         # car, 4.8 x 1.8 by default; C24)
 
 or a sequence (tuple, list, :class:`Vehicle`) in the order of the wire fields::
 
     (id, style, aggressiveness, reaction_time, social_awareness, desired_speed, state)
+    (id, style, aggressiveness, reaction_time, social_awareness, desired_speed, state,
+     length, width)
 
 ``state`` is the Frenet state ``[s, d, s', d', s'', d'']`` (eq. 1) in m, m/s, m/s^2;
 ``style`` a name of ``STYLES`` (or its code). Everything the planner would reject for any
 configuration is refused here with :class:`InvalidValueError` or :class:`InvalidTypeError`
 naming the item: wrong lengths, non-finite numbers, style parameters outside [0, 1], a
-negative desired speed, unknown style names, ids that are not ``u32``, duplicate ids, a
+negative desired speed, a length or width other than 0 outside ``BODY_LENGTH_M`` or
+``BODY_WIDTH_M``, unknown style names, ids that are not ``u32``, duplicate ids, a
 missing host, more than ``MAX_VEHICLES`` vehicles. What depends on the planner's
 configuration (off road, below the minimum speed, above ``v_max``) is judged by the host,
 which answers with an ``invalid_input`` fallback and counts the reason in its diagnostics.
@@ -43,6 +48,8 @@ _DICT_KEYS = (
     "reaction_time",
     "social_awareness",
     "desired_speed",
+    "length",
+    "width",
 )
 _DEFAULTS = {
     "style": "cooperative",
@@ -50,6 +57,8 @@ _DEFAULTS = {
     "reaction_time": 0.5,
     "social_awareness": 0.5,
     "desired_speed": 0.0,
+    "length": 0.0,
+    "width": 0.0,
 }
 STATE_NAMES = ("s", "d", "vs", "vd", "as", "ad")
 
@@ -64,6 +73,8 @@ class Vehicle(NamedTuple):
     social_awareness: float
     desired_speed: float
     state: Sequence[float]
+    length: float = 0.0
+    width: float = 0.0
 
 
 def _integer(x: Any, where: str, lo: int, hi: int, what: str) -> int:
@@ -126,14 +137,16 @@ def _vehicle_fields(v: Any, where: str) -> dict:
     if isinstance(v, (str, bytes)) or not isinstance(v, abc.Sequence):
         raise InvalidTypeError(
             where,
-            f"a vehicle must be a dict or a sequence of {len(Vehicle._fields)} values, not {type(v).__name__}",
+            f"a vehicle must be a dict or a sequence of {len(Vehicle._fields) - 2} or {len(Vehicle._fields)} values, not {type(v).__name__}",
         )
-    if len(v) != len(Vehicle._fields):
+    n = len(Vehicle._fields)
+    if len(v) not in (n - 2, n):
         raise InvalidValueError(
             where,
-            f"a vehicle sequence needs {len(Vehicle._fields)} values ({', '.join(Vehicle._fields)}), got {len(v)}",
+            f"a vehicle sequence needs {n - 2} values ({', '.join(Vehicle._fields[:-2])}) "
+            f"or {n} (with length, width), got {len(v)}",
         )
-    return dict(zip(Vehicle._fields, v))
+    return {**_DEFAULTS, **dict(zip(Vehicle._fields, v))}
 
 
 def fill_vehicle(out: wire.WireVehicle, v: Any, where: str) -> int:
@@ -163,6 +176,14 @@ def fill_vehicle(out: wire.WireVehicle, v: Any, where: str) -> int:
         raise InvalidValueError(
             f"{where}.desired_speed", f"{desired_speed} m/s is negative (0 selects the style's default)"
         )
+    body = []
+    for k, (lo, hi) in (("length", wire.BODY_LENGTH_M), ("width", wire.BODY_WIDTH_M)):
+        x = _real(f[k], f"{where}.{k}")
+        if x != 0.0 and not lo <= x <= hi:
+            raise InvalidValueError(
+                f"{where}.{k}", f"{x} m is outside [{lo}, {hi}] (0: not known, the planner's car)"
+            )
+        body.append(x)
     out.id = vid
     out.style = style
     out.aggressiveness = aggressiveness
@@ -171,6 +192,7 @@ def fill_vehicle(out: wire.WireVehicle, v: Any, where: str) -> int:
     out.desired_speed = desired_speed
     for i, x in enumerate(values):
         out.state[i] = x
+    out.length, out.width = body
     return vid
 
 

@@ -11,14 +11,16 @@ sent with the desired speed SUMO's driver of it has (the lane's limit times its 
 factor), so that both drivers of the comparison want the same speed.
 
 Frenet coordinates: the road runs along +x; ``s`` is the body centre along the road
-(SUMO reports the front bumper: ``s = x_front - length / 2``), ``d`` the lateral offset
-from the centre of the middle lane (positive to the left), as in ``sim-feeder``.
+(SUMO reports the front bumper: ``s = x_front - length / 2``, with each vehicle's own
+length), ``d`` the lateral offset from the centre of the middle lane (positive to the
+left), as in ``sim-feeder``.
 
 It writes the recording that ``sim-feeder`` writes (``run.json``, ``scenario.toml``,
 ``states.csv``, ``plans.jsonl``), so that ``sim-feeder metrics DIR`` computes the same
-``summary.json`` and ``sim-feeder plot DIR`` draws it. Only what the wire carries is
-planned with: every vehicle is the planner's 4.8 m x 1.8 m car (the wire has no
-dimensions yet), so SUMO's traffic is made of such cars.
+``summary.json`` and ``sim-feeder plot DIR`` draws it. Every vehicle is sent with its
+SUMO type's length and width (C24): cars of 4.8 m x 1.8 m (the ego one of them) and, with
+``trucks > 0``, that share of trucks of 16.5 m x 2.55 m (SUMO's ``truck`` class, at most
+25 m/s); ``states.csv`` records each body.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ from .selection import lane_of, select_within_capacity
 
 LENGTH = 4.8
 WIDTH = 1.8
+#: The trucks' body (an EU articulated truck at its largest), m, and top speed, m/s.
+TRUCK_LENGTH = 16.5
+TRUCK_WIDTH = 2.55
+TRUCK_MAX_SPEED = 25.0
 EGO = "ego"
 CAPACITY = 64
 
@@ -60,6 +66,8 @@ class Episode:
     answer_timeout_s: float = 5.0
     #: Send 0 (unknown) as the others' desired speed: the planner estimates it (C23).
     hide_desired_speeds: bool = False
+    #: Share of the traffic that are trucks (in [0, 1]).
+    trucks: float = 0.0
 
 
 def sumo_binary(name: str) -> str:
@@ -111,6 +119,14 @@ def place_traffic(ep: Episode, sim, depart_speed: str = "20") -> None:
     sim.vehicletype.setWidth("car", WIDTH)
     sim.vehicletype.setMinGap("car", 2.5)
     sim.vehicletype.copy("car", "egocar")
+    if ep.trucks > 0.0:
+        sim.vehicletype.copy("DEFAULT_VEHTYPE", "truck")
+        sim.vehicletype.setVehicleClass("truck", "truck")
+        sim.vehicletype.setLength("truck", TRUCK_LENGTH)
+        sim.vehicletype.setWidth("truck", TRUCK_WIDTH)
+        sim.vehicletype.setMaxSpeed("truck", TRUCK_MAX_SPEED)
+        sim.vehicletype.setAccel("truck", 1.0)
+        sim.vehicletype.setMinGap("truck", 2.5)
     sim.route.add("r", ["road"])
     # The ego first: in dense traffic SUMO leaves some cars waiting for a gap, and the ego
     # must be on the road when the warm-up ends.
@@ -123,7 +139,9 @@ def place_traffic(ep: Episode, sim, depart_speed: str = "20") -> None:
         while x < ep.length_m - 200.0:
             if abs(x - ep.ego_start_m) > spacing / 2 or lane != ep.lanes // 2:
                 vid = f"c{n}"
-                sim.vehicle.add(vid, "r", typeID="car", depart="0", departPos=f"{x:.2f}",
+                # Drawn only with trucks, so that the draws of a run without are as before.
+                kind = "truck" if ep.trucks > 0.0 and rng.random() < ep.trucks else "car"
+                sim.vehicle.add(vid, "r", typeID=kind, depart="0", departPos=f"{x:.2f}",
                                 departLane=str(lane), departSpeed=depart_speed)
                 sim.vehicle.setSpeedFactor(vid, max(0.6, rng.gauss(1.0, 0.1)))
                 n += 1
@@ -142,11 +160,11 @@ class Frenet:
         else:
             self.y0 = shape[0][1]
 
-    def of(self, x_front: float, y: float) -> tuple:
-        return x_front - LENGTH / 2, y - self.y0
+    def of(self, x_front: float, y: float, length: float = LENGTH) -> tuple:
+        return x_front - length / 2, y - self.y0
 
-    def to_xy(self, s: float, d: float) -> tuple:
-        return s + LENGTH / 2, d + self.y0
+    def to_xy(self, s: float, d: float, length: float = LENGTH) -> tuple:
+        return s + length / 2, d + self.y0
 
 
 def run_episode(ep: Episode, planner=None, log=print) -> dict:
@@ -169,9 +187,14 @@ def run_episode(ep: Episode, planner=None, log=print) -> dict:
         sim.close()
 
 
+def _body(sim, vid: str) -> tuple:
+    """The vehicle's ``(length, width)`` from its SUMO type, m."""
+    return sim.vehicle.getLength(vid), sim.vehicle.getWidth(vid)
+
+
 def _vehicle_state(sim, vid: str, frenet: Frenet, prev: dict, dt: float) -> list:
     x, y = sim.vehicle.getPosition(vid)
-    s, d = frenet.of(x, y)
+    s, d = frenet.of(x, y, sim.vehicle.getLength(vid))
     vs = sim.vehicle.getSpeed(vid)
     a = sim.vehicle.getAcceleration(vid)
     p = prev.get(vid)
@@ -188,6 +211,7 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
     rows = []
     plans = []
     counts = {"plans": 0, "fallbacks": 0, "no_answer": 0, "dropped_over_capacity": 0, "max_seen": 0}
+    bodies: dict = {}
     ego: Optional[list] = None
     plan = None
     for _ in range(warm):
@@ -203,6 +227,8 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         states = {}
         for vid in sim.vehicle.getIDList():
             states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt)
+            if vid not in bodies:
+                bodies[vid] = _body(sim, vid)
         if ego is None or ep.baseline:
             if EGO not in states:
                 raise RuntimeError(
@@ -224,10 +250,12 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         if not ep.baseline and k < steps:
             # The ego wants what SUMO's driver of it wants (its lane's limit times its
             # speed factor), so that the two drivers of the comparison share a goal.
-            vehicles = [{"id": 0, "state": ego, "desired_speed": ego_desired}] + [
+            vehicles = [{"id": 0, "state": ego, "desired_speed": ego_desired,
+                         "length": bodies[EGO][0], "width": bodies[EGO][1]}] + [
                 {"id": ids[v], "state": states[v],
                  "desired_speed": 0.0 if ep.hide_desired_speeds
-                 else min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v))}
+                 else min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v)),
+                 "length": bodies[v][0], "width": bodies[v][1]}
                 for v in near]
             seq = planner.publish_states(vehicles, host_id=0, sim_time_ns=t_ns, lockstep=True)
             answer = None
@@ -259,15 +287,15 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                 control = "stop_in_lane"
                 v = max(0.0, ego[2] - 3.0 * ep.dt)
                 new = [ego[0] + 0.5 * (ego[2] + v) * ep.dt, ego[1], v, 0.0, -3.0 if v > 0 else 0.0, 0.0]
-        rows.append((k, ego, 0, "host", control, jerk, lane))
+        rows.append((k, ego, 0, "host", control, jerk, lane, bodies[EGO]))
         for v in near:
             st = states[v]
             vl = lane_of(st[1], ep.lane_width, ep.lanes)
-            rows.append((k, st, ids[v], "traffic", "sumo", ("", ""), vl))
+            rows.append((k, st, ids[v], "traffic", "sumo", ("", ""), vl, bodies[v]))
         if k == steps:
             break
         if not ep.baseline:
-            x, y = frenet.to_xy(new[0], new[1])
+            x, y = frenet.to_xy(new[0], new[1], bodies[EGO][0])
             angle = 90.0 - math.degrees(math.atan2(new[3], max(new[2], 0.1)))
             sim.vehicle.moveToXY(EGO, "road", -1, x, y, angle=angle, keepRoute=2)
             sim.vehicle.setSpeed(EGO, max(0.0, new[2]))
@@ -285,10 +313,13 @@ def _write(ep: Episode, rows, plans, counts) -> None:
     import json
 
     with open(os.path.join(ep.out, "states.csv"), "w") as f:
-        f.write("step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control\n")
-        for k, st, vid, role, control, jerk, lane in rows:
+        f.write("step,t_s,id,role,style,s,d,vs,vd,as,ad,jerk_s,jerk_d,lane,control,length,width\n")
+        for k, st, vid, role, control, jerk, lane, (length, width) in rows:
             x = ",".join(f"{v:.6g}" for v in st)
-            f.write(f"{k},{k * ep.dt:.6g},{vid},{role},cooperative,{x},{jerk[0]},{jerk[1]},{lane},{control}\n")
+            f.write(
+                f"{k},{k * ep.dt:.6g},{vid},{role},cooperative,{x},{jerk[0]},{jerk[1]},{lane},{control},"
+                f"{length:.6g},{width:.6g}\n"
+            )
     with open(os.path.join(ep.out, "plans.jsonl"), "w") as f:
         for p in plans:
             f.write(json.dumps(p) + "\n")
@@ -298,7 +329,8 @@ def _write(ep: Episode, rows, plans, counts) -> None:
         "traffic": "sumo", "link": "sumo-baseline" if ep.baseline else "ipc-lockstep",
         "dt": ep.dt, "steps": int(round(ep.duration_s / ep.dt)),
         "sumo": {"density_veh_per_km_lane": ep.density, "lanes": ep.lanes,
-                 "lane_width": ep.lane_width, "length_m": ep.length_m, "warmup_s": ep.warmup_s},
+                 "lane_width": ep.lane_width, "length_m": ep.length_m, "warmup_s": ep.warmup_s,
+                 "trucks": ep.trucks},
         "counts": counts,
     }
     with open(os.path.join(ep.out, "run.json"), "w") as f:

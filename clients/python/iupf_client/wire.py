@@ -16,7 +16,7 @@ Codes on the wire are ``u32``; their names, in code order, are the tuples below
 import ctypes
 
 #: Version of every layout here; stamped into and checked on every sample.
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 #: Capacity of a states sample and of the predictions of a trajectory.
 MAX_VEHICLES = 64
 #: Planning steps (controls); a trajectory holds ``HORIZON + 1`` states.
@@ -39,6 +39,10 @@ MAX_FALLBACK_REASONS = 8
 FLAG_LOCKSTEP = 1
 #: "No vehicle" in a vehicle-id field.
 NO_VEHICLE = 0xFFFF_FFFF
+#: The body lengths a sample may give, m (0: not known, the planner's car; C24).
+BODY_LENGTH_M = (1.0, 30.0)
+#: The body widths a sample may give, m (0: not known, the planner's car; C24).
+BODY_WIDTH_M = (0.5, 3.5)
 
 #: Driving styles by code (eq. 6).
 STYLES = ("conservative", "aggressive", "cooperative")
@@ -125,7 +129,8 @@ class SampleHeader(ctypes.Structure):
 
 
 class WireVehicle(ctypes.Structure):
-    """One vehicle of a states sample (48 bytes); ``state`` is ``[s, d, s', d', s'', d'']``."""
+    """One vehicle of a states sample (56 bytes); ``state`` is ``[s, d, s', d', s'', d'']``
+    of the body's centre, ``length`` and ``width`` its body in m (0: the planner's car)."""
 
     _fields_ = [
         ("id", _u32),
@@ -135,6 +140,8 @@ class WireVehicle(ctypes.Structure):
         ("social_awareness", _f32),
         ("desired_speed", _f32),
         ("state", _f32 * 6),
+        ("length", _f32),
+        ("width", _f32),
     ]
 
 

@@ -76,6 +76,8 @@ class LayoutTest(unittest.TestCase):
         for k, v in RUST["constants"].items():
             self.assertEqual(getattr(wire, k), v, k)
         self.assertEqual(wire.LAYOUT_VERSION, RUST["layout_version"])
+        for k, v in RUST["ranges"].items():
+            self.assertEqual(list(getattr(wire, k)), v, k)
 
     def test_code_names(self):
         c = RUST["codes"]

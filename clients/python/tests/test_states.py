@@ -45,6 +45,20 @@ class GoodInput(unittest.TestCase):
         self.assertAlmostEqual(m.vehicles[1].reaction_time, 0.9, places=6)
         self.assertEqual(m.vehicles[1].state[1], 3.75)
 
+    def test_bodies(self):
+        # C24: 0 (not known) by default; given in a dict, a 9-tuple or a Vehicle.
+        m = build_states(
+            [
+                car(0),
+                car(1, length=16.5, width=2.55),
+                (2, "cooperative", 0.5, 0.5, 0.5, 0.0, (300, 0, 20, 0, 0, 0), 12.0, 2.5),
+                Vehicle(3, "aggressive", 0.5, 0.5, 0.5, 0.0, [90, 0, 20, 0, 0, 0], width=2.0, length=5.0),
+            ],
+            host_id=0,
+        )
+        got = [(m.vehicles[i].length, m.vehicles[i].width) for i in range(4)]
+        self.assertEqual(got, [(0.0, 0.0), (16.5, 2.549999952316284), (12.0, 2.5), (5.0, 2.0)])
+
     def test_array_like_state(self):
         import array
 
@@ -80,7 +94,7 @@ class BadInput(unittest.TestCase):
     def test_wrong_lengths(self):
         self.bad(InvalidValueError, [car(state=[1, 2, 3])], mentions=("needs 6 numbers", "got 3"))
         self.bad(InvalidValueError, [car(state=[0] * 7)], mentions=("got 7",))
-        self.bad(InvalidValueError, [(0, "cooperative", [0] * 6)], mentions=("needs 7 values", "got 3"))
+        self.bad(InvalidValueError, [(0, "cooperative", [0] * 6)], mentions=("needs 7 values", "or 9", "got 3"))
 
     def test_wrong_types(self):
         self.bad(InvalidTypeError, [car(state=[1, "0", 2, 0, 0, 0])], mentions=("state[1]", "str"))
@@ -107,6 +121,10 @@ class BadInput(unittest.TestCase):
         self.bad(InvalidValueError, [car(aggressiveness=1.5)], mentions=("aggressiveness", "[0, 1]"))
         self.bad(InvalidValueError, [car(social_awareness=-0.1)], mentions=("social_awareness",))
         self.bad(InvalidValueError, [car(desired_speed=-1)], mentions=("desired_speed", "negative"))
+        self.bad(InvalidValueError, [car(length=31)], mentions=("length", "[1.0, 30.0]"))
+        self.bad(InvalidValueError, [car(width=0.4)], mentions=("width", "[0.5, 3.5]"))
+        self.bad(InvalidValueError, [car(width=math.nan)], mentions=("width", "not finite"))
+        self.bad(InvalidTypeError, [car(length="long")], mentions=("length",))
 
     def test_ids(self):
         self.bad(InvalidValueError, [car(-1)], host_id=0, mentions=("id -1 is outside",))

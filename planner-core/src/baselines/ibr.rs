@@ -214,7 +214,7 @@ fn cold_start(game: &Game<'_>, a: usize, b: &mut IbrBuffers<'_>) {
             steps,
             target_d: target,
             frozen: game.frozen(a),
-            car_length: config.dynamics.car_length,
+            half_length: ag.body.half().0,
         }
         .inputs(&ag.state, leader, &mut u);
         let cu = &mut b.cand_u[Game::cand_range(a, lane)];
@@ -351,6 +351,7 @@ fn best_response(
             amplitude: game.amplitude(j),
             table: game.risk.table(game.scene.agents[j].behaviour.style),
             windows: &windows[j],
+            half: game.scene.agents[j].body.half(),
         });
     }
     let mut weights = config.control.weights;
@@ -373,7 +374,7 @@ fn best_response(
         let problem = BestResponse {
             behaviour: ag.behaviour,
             weights,
-            limits: derived.limits,
+            limits: derived.limits.for_body(&ag.body, &config.road),
             bounds: derived.bounds,
             dt: derived.horizon.dt,
             steps,
@@ -388,8 +389,8 @@ fn best_response(
             hs: game.geom.hs,
             hd: game.geom.hd,
             reach: game.reach,
-            footprint: derived.risk_footprint,
-            body: derived.body,
+            half: ag.body.half(),
+            risk_at_clearance: derived.risk_at_clearance,
             safe_gap: if o == 0 { derived.safe_gap } else { None },
         };
         let cu = &mut cand_u[Game::cand_range(o, lane)];

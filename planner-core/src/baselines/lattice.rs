@@ -255,6 +255,11 @@ struct Obstacle {
     vd: f32,
     c: f32,
     n: f32,
+    /// Its body's half length and width (C24).
+    half_l: f32,
+    half_w: f32,
+    /// Squared distance of the centres beyond which its box and the host's cannot touch.
+    reach2: f32,
 }
 
 /// Outcome of checking one combination.
@@ -277,8 +282,6 @@ struct Geometry {
     half_w: f32,
     margin_lon: f32,
     margin_lat: f32,
-    /// Squared distance of the centres beyond which the boxes cannot touch.
-    reach2: f32,
     tan_psi: f32,
     /// The initial state's own excess over the heading limit.
     heading_start: f32,
@@ -304,7 +307,7 @@ fn check(lat: &[f32], lon: &[f32], obstacles: &[Obstacle], g: &Geometry) -> Chec
         for o in obstacles {
             let (os, od) = (o.s + o.vs * t, o.d + o.vd * t);
             let (es, ed) = (os - s, od - d);
-            if es * es + ed * ed > g.reach2 {
+            if es * es + ed * ed > o.reach2 {
                 continue;
             }
             let other = Footprint {
@@ -312,8 +315,8 @@ fn check(lat: &[f32], lon: &[f32], obstacles: &[Obstacle], g: &Geometry) -> Chec
                 d: od,
                 c: o.c,
                 n: o.n,
-                half_l: g.half_l,
-                half_w: g.half_w,
+                half_l: o.half_l,
+                half_w: o.half_w,
             };
             if overlap(&host, &other) {
                 return Check::Collides(k);
@@ -446,7 +449,7 @@ pub(crate) fn plan(
         steps,
         dt,
         bounds: derived.bounds,
-        limits: derived.limits,
+        limits: derived.limits.for_body(&scene.agents[0].body, &config.road),
         x0: scene.agents[0].state,
         v_des: scene.agents[0].behaviour.desired_speed,
         smp: &smp,
@@ -577,22 +580,19 @@ fn obstacles(
     l: &Lattice<'_>,
     (s_lo, s_hi): (f32, f32),
 ) -> (heapless::Vec<Obstacle, MAX_VEHICLES>, Geometry) {
-    let (config, c, x0) = (l.config, l.c, &l.x0);
-    let (half_l, half_w) = (
-        0.5 * config.dynamics.car_length,
-        0.5 * config.dynamics.car_width,
-    );
+    let (c, x0) = (l.c, &l.x0);
+    let (half_l, half_w) = l.scene.agents[0].body.half();
     let margin = |m: f32| if m.is_finite() { m.max(0.0) } else { 0.0 };
     let (margin_lon, margin_lat) = (margin(c.margin_lon_m), margin(c.margin_lat_m));
     let r_host = libm::sqrtf(
         (half_l + margin_lon) * (half_l + margin_lon)
             + (half_w + margin_lat) * (half_w + margin_lat),
     );
-    let r_other = libm::sqrtf(half_l * half_l + half_w * half_w);
-    let reach = r_host + r_other;
     let horizon_s = l.steps as f32 * l.dt;
     let mut obstacles = heapless::Vec::new();
     for a in l.scene.agents.iter().skip(1) {
+        let (o_l, o_w) = a.body.half();
+        let reach = r_host + libm::sqrtf(o_l * o_l + o_w * o_w);
         let x = &a.state;
         let end = x[S] + x[VS] * horizon_s;
         if end.max(x[S]) + reach < s_lo || end.min(x[S]) - reach > s_hi {
@@ -606,6 +606,9 @@ fn obstacles(
             vd: x[VD],
             c: hc,
             n: hn,
+            half_l: o_l,
+            half_w: o_w,
+            reach2: reach * reach,
         });
     }
     let geom = Geometry {
@@ -615,7 +618,6 @@ fn obstacles(
         half_w,
         margin_lon,
         margin_lat,
-        reach2: reach * reach,
         tan_psi: l.limits.tan_psi,
         heading_start: (x0[VD].abs() - l.limits.tan_psi * x0[VS].max(0.0)).max(0.0),
     };

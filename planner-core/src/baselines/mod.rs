@@ -195,6 +195,7 @@ mod tests {
                 behaviour: b,
                 aggressiveness: a,
                 social_awareness: s,
+                body: crate::dynamics::Body::of_config(&config.dynamics),
             };
             let got = driver_of(&table, &agent);
             let want = Driver::of(&table, &b, a, s);

@@ -60,11 +60,7 @@ pub(crate) fn plan(
 ) -> PlanStatus {
     let (steps, dt) = (derived.horizon.steps, derived.horizon.dt);
     let bounds = derived.bounds;
-    let lanes = Lanes::new(
-        config.road,
-        config.dynamics.car_length,
-        config.dynamics.car_width,
-    );
+    let lanes = Lanes::new(config.road);
     let table = &bc.traffic;
     let mut agents: heapless::Vec<TrafficAgent, MAX_VEHICLES> = heapless::Vec::new();
     for (i, a) in scene.agents.iter().enumerate() {
@@ -84,6 +80,7 @@ pub(crate) fn plan(
             state,
             driver: driver_of(table, a),
             signal,
+            body: a.body,
         });
     }
     let target = target_lane(&agents, &lanes);

@@ -26,7 +26,8 @@ use planner_core::admission::{Admission, Arrival, Gate, GateConfig, NewRun, Reje
 use planner_core::config::PlannerConfig;
 use planner_core::scene::validate;
 use planner_core::wire::{
-    FLAG_LOCKSTEP, LAYOUT_VERSION, SampleHeader, StyleCode, VehicleStates, WireVehicle,
+    BODY_LENGTH_M, BODY_WIDTH_M, FLAG_LOCKSTEP, LAYOUT_VERSION, SampleHeader, StyleCode,
+    VehicleStates, WireVehicle,
 };
 use planner_core::{MAX_VEHICLES, MonoTime, SimTime};
 
@@ -684,7 +685,7 @@ fn wild_states(
         } else if w == 255 {
             Some(usize::MAX)
         } else {
-            Some(b.below(11))
+            Some(b.below(13))
         };
         let is_wild = |k: usize| wild_field == Some(k) || wild_field == Some(usize::MAX);
         let bounds = [
@@ -714,6 +715,26 @@ fn wild_states(
         } else {
             b.below(3) as u32
         };
+        // The body (fields 11 and 12): 0 (not given) a quarter of the time, else within
+        // its range or at its ends (C24).
+        let mut body = [0.0f32; 2];
+        for (j, (lo, hi)) in [BODY_LENGTH_M, BODY_WIDTH_M].into_iter().enumerate() {
+            body[j] = if is_wild(11 + j) {
+                wild_f32(b, hi)
+            } else {
+                match b.u8() {
+                    0..64 => 0.0,
+                    64..80 => {
+                        if b.u8() & 1 == 0 {
+                            lo
+                        } else {
+                            hi
+                        }
+                    }
+                    _ => b.uniform(lo, hi),
+                }
+            };
+        }
         st.vehicles[i] = WireVehicle {
             id: ids[i],
             style,
@@ -722,6 +743,8 @@ fn wild_states(
             social_awareness: x[8],
             desired_speed: x[9],
             state: [x[0], x[1], x[2], x[3], x[4], x[5]],
+            length: body[0],
+            width: body[1],
         };
     }
     st.host_id = match b.u8() {
@@ -774,6 +797,14 @@ pub fn content_rules(
                 return Err(RejectReason::NonFinite);
             }
             if !(0.0..=hi).contains(&x) {
+                return Err(RejectReason::OutOfRange);
+            }
+        }
+        for (x, (lo, hi)) in [(w.length, BODY_LENGTH_M), (w.width, BODY_WIDTH_M)] {
+            if !x.is_finite() {
+                return Err(RejectReason::NonFinite);
+            }
+            if x != 0.0 && !(lo..=hi).contains(&x) {
                 return Err(RejectReason::OutOfRange);
             }
         }

@@ -22,7 +22,8 @@ use planner_core::config::{FusionMode, PlannerConfig, ValidationConfig};
 use planner_core::dynamics::{self, InputBounds, S, State, VS};
 use planner_core::safety::SafetyVerdict;
 use planner_core::wire::{
-    FallbackReason, LAYOUT_VERSION, PlannerKind, StatusCode, Trajectory, VehicleStates, WireVehicle,
+    BODY_LENGTH_M, BODY_WIDTH_M, FallbackReason, LAYOUT_VERSION, PlannerKind, StatusCode,
+    Trajectory, VehicleStates, WireVehicle,
 };
 use planner_core::{HORIZON, MAX_VEHICLES, PlanStatus, Planner, SimTime};
 use std::time::Instant;
@@ -223,6 +224,15 @@ fn vehicle(b: &mut Bytes<'_>, c: &PlannerConfig, id: u32, host_s: Option<f32>) -
         ),
     ];
     clamp_admitted(&mut state, v);
+    // The body from bits already drawn (not from the input's bytes, so that the cases of
+    // `fuzz_regressions` decode as they did before bodies): not given, a truck, and the
+    // corners of the admitted box (C24).
+    let (length, width) = match (state[0].to_bits() ^ state[2].to_bits() ^ id) % 5 {
+        0 | 1 => (0.0, 0.0),
+        2 => (16.5, 2.55),
+        3 => (BODY_LENGTH_M.1, BODY_WIDTH_M.1),
+        _ => (BODY_LENGTH_M.0, BODY_WIDTH_M.0),
+    };
     WireVehicle {
         id,
         style: b.below(3) as u32,
@@ -231,6 +241,8 @@ fn vehicle(b: &mut Bytes<'_>, c: &PlannerConfig, id: u32, host_s: Option<f32>) -
         social_awareness: pick(b, 0.0, 1.0, &[0.5]),
         desired_speed: pick(b, 0.0, c.dynamics.v_max, &[22.0]),
         state,
+        length,
+        width,
     }
 }
 

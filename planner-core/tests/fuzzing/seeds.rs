@@ -6,7 +6,7 @@
 //! 3.4e38 (both rejected, `out_of_range`), a simulation time of 2^62, a sequence jump of
 //! 50,000, another epoch for one sample (from another publisher, and from the same one),
 //! times near i64::MAX (simulation time, host clock and capture stamp); a stray sample of
-//! the feeder's own epoch from another publisher.
+//! the feeder's own epoch from another publisher; bodies beyond their ranges (C24).
 //! Plan: the same values clamped into the admitted bounds (d'' = -15, speeds 100 m/s,
 //! accelerations +-15 m/s^2), planned at 2^62, near i64::MAX and i64::MIN, 64 vehicles at
 //! the bounds, vehicles stacked on the host, a host off the road at full lateral speed;
@@ -56,6 +56,9 @@ fn validate_op(w: &mut Writer, st: &VehicleStates, now_after_ns: u64) {
             w.u8(15).f32(x);
         }
         w.u32(v.style);
+        for x in [v.length, v.width] {
+            w.u8(15).f32(x);
+        }
     }
     w.u8(255).u32(st.host_id); // host raw
 }
@@ -83,6 +86,23 @@ pub fn gate_seeds() -> Vec<(&'static str, Vec<u8>)> {
         // The same sample clamped is admitted.
         st.vehicles[2].state[5] = -15.0;
         validate_op(w, &st, 0);
+        feed(w, 3);
+    });
+    seed("bodies_beyond_their_ranges", &|w| {
+        // C24: a 31 m body, a NaN width, a 0.4 m width are rejected; 0 (not given), a
+        // 30 m x 3.5 m body and a 1 m x 0.5 m one are admitted.
+        feed(w, 3);
+        let mut st = lane_change_at(300_000_000);
+        for (length, width) in [(31.0, 1.8), (4.8, f32::NAN), (4.8, 0.4)] {
+            st.vehicles[1].length = length;
+            st.vehicles[1].width = width;
+            validate_op(w, &st, 0);
+        }
+        for (length, width) in [(0.0, 0.0), (30.0, 3.5), (1.0, 0.5)] {
+            st.vehicles[1].length = length;
+            st.vehicles[1].width = width;
+            validate_op(w, &st, 0);
+        }
         feed(w, 3);
     });
     seed("speeds_accelerations_3_4e38", &|w| {
@@ -303,6 +323,8 @@ pub fn plan_seeds() -> Vec<(&'static str, Vec<u8>)> {
                 if i % 4 < 2 { 15.0 } else { -15.0 },
                 if i % 4 == 1 { -15.0 } else { 15.0 },
             ],
+            length: 0.0,
+            width: 0.0,
         });
     }
     v[0].state = [1.0e6, 5.625, 100.0, 15.0, 15.0, 15.0];

@@ -16,6 +16,8 @@
 //!   (`VehicleStatesMsg(Wire<VehicleStates>)`) lists the fields of the type it wraps, with their
 //!   offsets in the wrapper;
 //! * `constants`: capacities (`MAX_VEHICLES`, `HORIZON`, ...) and flag values;
+//! * `ranges`: `[lo, hi]` of the sample values bounded whatever the configuration
+//!   (`BODY_LENGTH_M`, `BODY_WIDTH_M`);
 //! * `codes`: the names of every wire code in code order (styles, statuses, fallback
 //!   reasons, planners, monitor and feeder states), the cost term names and the host's
 //!   rejection reasons (`reject_reasons[i]` has code `i + 1`; code 0 of a verdict means
@@ -34,9 +36,10 @@ use std::process::ExitCode;
 use iceoryx2::prelude::ZeroCopySend;
 use planner_core::safety::SafetyVerdict;
 use planner_core::wire::{
-    COST_TERM_NAMES, CandidateCost, FLAG_LOCKSTEP, FallbackReason, FieldGrids, LAYOUT_VERSION,
-    NO_VEHICLE, PlanDiagnostics, PlannerKind, SafetyDiagnostics, SampleHeader, SampleVerdict,
-    StatusCode, StyleCode, Trajectory, VehiclePrediction, VehicleStates, WireVehicle,
+    BODY_LENGTH_M, BODY_WIDTH_M, COST_TERM_NAMES, CandidateCost, FLAG_LOCKSTEP, FallbackReason,
+    FieldGrids, LAYOUT_VERSION, NO_VEHICLE, PlanDiagnostics, PlannerKind, SafetyDiagnostics,
+    SampleHeader, SampleVerdict, StatusCode, StyleCode, Trajectory, VehiclePrediction,
+    VehicleStates, WireVehicle,
 };
 use planner_core::{
     GRID_POINTS, HORIZON, MAX_CANDIDATES, MAX_EQUILIBRIUM_ITERATIONS, MAX_VEHICLES,
@@ -145,7 +148,9 @@ fn layouts() -> Vec<Layout> {
                 reaction_time,
                 social_awareness,
                 desired_speed,
-                state
+                state,
+                length,
+                width
             ]
         ),
         layout!(VehicleStates, None, [header, host_id, count, vehicles]),
@@ -448,6 +453,16 @@ fn to_json(layouts: &[Layout]) -> String {
         .map(|(k, v)| format!("    {}: {v}", js(k)))
         .collect();
     let _ = writeln!(out, "  \"constants\": {{\n{}\n  }},", constants.join(",\n"));
+    // The ranges a sample's values must lie in whatever the configuration (floats).
+    let ranges = [
+        ("BODY_LENGTH_M", BODY_LENGTH_M),
+        ("BODY_WIDTH_M", BODY_WIDTH_M),
+    ];
+    let ranges: Vec<String> = ranges
+        .iter()
+        .map(|(k, (lo, hi))| format!("    {}: [{lo:?}, {hi:?}]", js(k)))
+        .collect();
+    let _ = writeln!(out, "  \"ranges\": {{\n{}\n  }},", ranges.join(",\n"));
     let codes = [
         ("style", code_names(StyleCode::from_code, StyleCode::name)),
         (

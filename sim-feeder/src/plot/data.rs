@@ -21,6 +21,8 @@ pub struct VehicleAt {
     pub style: String,
     /// True state `[s, d, vs, vd, as, ad]`.
     pub state: [f32; 6],
+    /// Its body (`length`, `width` columns; the recording's car without them).
+    pub body: Footprint,
 }
 
 /// Every vehicle at one step.
@@ -116,7 +118,8 @@ pub struct Recording {
     pub seed: u64,
     /// The road.
     pub road: RoadConfig,
-    /// Car footprint.
+    /// The car of a recording whose `states.csv` has no bodies (its planner
+    /// configuration's, else 4.8 m x 1.8 m).
     pub fp: Footprint,
     /// Every recorded step.
     pub steps: Vec<StepStates>,
@@ -163,7 +166,7 @@ impl Recording {
             }
             Err(_) => Footprint::CAR,
         };
-        let steps = read_states(&dir.join("states.csv"))?;
+        let steps = read_states(&dir.join("states.csv"), fp)?;
         if steps.is_empty() {
             bail!("{}: no state rows", dir.join("states.csv").display());
         }
@@ -213,20 +216,35 @@ impl Recording {
                 let Some(h) = st.vehicles.iter().find(|v| v.host) else {
                     return (st.t_s, None, None);
                 };
-                let others: Vec<[f32; 6]> = st
+                let others: Vec<([f32; 6], Footprint)> = st
                     .vehicles
                     .iter()
                     .filter(|v| !v.host)
-                    .map(|v| v.state)
+                    .map(|v| (v.state, v.body))
                     .collect();
-                let s = step_safety(&h.state, &others, &self.fp);
+                let s = step_safety(&h.state, &h.body, &others);
                 (st.t_s, s.safety_distance, s.center_distance)
             })
             .collect()
     }
 }
 
-fn read_states(path: &Path) -> Result<Vec<StepStates>> {
+impl Recording {
+    /// Every vehicle's body (its first row's), by id.
+    pub fn bodies(&self) -> std::collections::BTreeMap<u32, Footprint> {
+        let mut out = std::collections::BTreeMap::new();
+        for st in &self.steps {
+            for v in &st.vehicles {
+                out.entry(v.id).or_insert(v.body);
+            }
+        }
+        out
+    }
+}
+
+/// The rows of `states.csv`; vehicles are `car` where it has no `length` and `width`
+/// columns (recordings from before bodies).
+fn read_states(path: &Path, car: Footprint) -> Result<Vec<StepStates>> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = std::io::BufReader::new(f).lines();
     let header = lines
@@ -252,6 +270,11 @@ fn read_states(path: &Path) -> Result<Vec<StepStates>> {
         col("as")?,
         col("ad")?,
     ];
+    let body_cols = match (col("length"), col("width")) {
+        (Ok(l), Ok(w)) => Some((l, w)),
+        (Err(_), Err(_)) => None,
+        (Err(e), _) | (_, Err(e)) => return Err(e),
+    };
     let mut out: Vec<StepStates> = Vec::new();
     for (n, line) in lines.enumerate() {
         let line = line.with_context(|| format!("cannot read {}", path.display()))?;
@@ -268,11 +291,33 @@ fn read_states(path: &Path) -> Result<Vec<StepStates>> {
         for (j, x) in state.iter_mut().enumerate() {
             *x = get(5 + j)?.parse().map_err(|_| bad())?;
         }
+        let body = match body_cols {
+            Some((l, w)) => {
+                let num = |i: usize| -> Result<f32> {
+                    let x: f32 = f.get(i).ok_or_else(bad)?.parse().map_err(|_| bad())?;
+                    if x.is_finite() && x > 0.0 {
+                        Ok(x)
+                    } else {
+                        Err(anyhow!(
+                            "{}: line {}: a body's length and width must be > 0 m, got {x}",
+                            path.display(),
+                            n + 2
+                        ))
+                    }
+                };
+                Footprint {
+                    length: num(l)?,
+                    width: num(w)?,
+                }
+            }
+            None => car,
+        };
         let v = VehicleAt {
             id,
             host: get(3)? == "host",
             style: get(4)?.to_string(),
             state,
+            body,
         };
         match out.last_mut() {
             Some(last) if last.step == step => last.vehicles.push(v),

@@ -287,7 +287,7 @@ where
     )?;
     if let Some(st) = rec.steps.iter().find(|s| s.step == snap.step) {
         for v in &st.vehicles {
-            let c = corners(&v.state, &rec.fp);
+            let c = corners(&v.state, &v.body);
             let inside = c
                 .iter()
                 .all(|p| (s_lo..s_hi).contains(&p[0]) && (d_lo..d_hi).contains(&p[1]));
@@ -982,7 +982,7 @@ impl Figure for Trajectories<'_> {
                 }
             }
             if let Some((_, x)) = track.last() {
-                let corners = corners(x, &rec.fp);
+                let corners = corners(x, &v0.body);
                 let mut poly: Vec<(f64, f64)> = corners.iter().map(|p| (p[0], p[1])).collect();
                 chart.draw_series(std::iter::once(Polygon::new(
                     poly.clone(),
