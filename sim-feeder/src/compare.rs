@@ -726,7 +726,7 @@ is undefined are left out of its statistic; n/a = undefined in every run):
 | `steady_headway_p5_s` | 5th percentile over runs of the run's minimum time headway in steady following (speeds within 1 m/s, abs(s'') < 0.5 m/s^2, no lane change of either within 3 s), s |
 | `lane_changes_per_km` | mean over runs of the host's lane changes per km driven |
 | `unforced_reversals` | mean over runs of the lane changes back to the lane left less than 10 s before, without a safety override in between |
-| `min_safety_distance_p5_m` | 5th percentile over runs of the run's minimum C17 safety distance (centre distance to the nearest vehicle with lateral centre separation < 2.8 m), m; runs never in conflict left out |
+| `min_safety_distance_p5_m` | 5th percentile over runs of the run's minimum C17 safety distance (centre distance to the nearest vehicle with lateral centre separation < the two half widths + 1 m, 2.8 m for two cars), m; runs never in conflict left out |
 | `min_footprint_clearance_p5_m` | 5th percentile over runs of the run's minimum distance between the host's box and any other, m |
 | `time_in_warning_s` | mean over runs of the time with a safety distance in [8, 15) m, s |
 | `lane_change_rate` | fraction of runs whose host ended in another lane than it started in |

@@ -7,7 +7,7 @@
 //!
 //! | file | content | from |
 //! | --- | --- | --- |
-//! | `a_field_snapshots` | (a) the unified potential Φ over s and d at every snapshot (t = 0, 7.5, 15 s by default), one colour scale; cars to scale (4.8 m x 1.8 m oriented boxes, the host red), lane lines dashed, road edges solid | `fields/t*.json`, `states.csv` |
+//! | `a_field_snapshots` | (a) the unified potential Φ over s and d at every snapshot (t = 0, 7.5, 15 s by default), one colour scale; vehicles to scale (their own oriented boxes, the host red), lane lines dashed, road edges solid | `fields/t*.json`, `states.csv` |
 //! | `b_field_layers` | (b) benefit B*, risk R* and unified Φ at the middle snapshot, each with its own colour bar | `fields/t*.json` |
 //! | `c_host_fields` | (c) B, R and Φ at the host over time, with 5-95 % bands over the batch's seeds | `plans.jsonl` (`host`) |
 //! | `d_safety_distance` | (d) the C17 safety distance over time (gaps where no vehicle is in conflict), the 8 m critical and 15 m warning lines, the plain centre distance to the nearest vehicle, with the batch's 5-95 % band | `states.csv` through [`crate::metrics::step_safety`] |

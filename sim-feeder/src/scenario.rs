@@ -105,6 +105,9 @@ use serde::Deserialize;
 
 use crate::seeds::{Stream, rng};
 
+/// Random positions tried per random vehicle before the scenario is reported as too full
+/// for its seed.
+const PLACEMENT_ATTEMPTS: usize = 20_000;
 /// Largest number of vehicles in a scenario, the host included (the wire capacity).
 pub const MAX_VEHICLES: usize = planner_core::MAX_VEHICLES;
 /// Highest speed a scenario may give a vehicle, m/s (the planner's default v_max).
@@ -1250,11 +1253,15 @@ impl Scenario {
         let total_w = w.conservative + w.aggressive + w.cooperative;
         let mut next_id = out.iter().map(|v| v.id).max().unwrap_or(0) + 1;
         let car = crate::metrics::Footprint::CAR;
-        for n in 0..rs.vehicles {
+        // Which are trucks: drawn first, and only when the scenario has trucks (so that the
+        // draws of a scenario without them are those from before trucks); the trucks are
+        // placed first, as the longest bodies are the hardest to fit.
+        let mut kinds: Vec<bool> = (0..rs.vehicles)
+            .map(|_| rs.trucks > 0.0 && rng.random_range(0.0f32..1.0) < rs.trucks)
+            .collect();
+        kinds.sort_by_key(|truck| !truck);
+        for (n, &truck) in kinds.iter().enumerate() {
             let mut placed = false;
-            // Drawn only when the scenario has trucks, so that the draws of a scenario
-            // without them are those from before trucks.
-            let truck = rs.trucks > 0.0 && rng.random_range(0.0f32..1.0) < rs.trucks;
             let fp = if truck {
                 crate::metrics::Footprint {
                     length: rs.truck.length,
@@ -1263,7 +1270,7 @@ impl Scenario {
             } else {
                 car
             };
-            for _attempt in 0..2000 {
+            for _attempt in 0..PLACEMENT_ATTEMPTS {
                 let lane = rng.random_range(0..self.road.lanes as usize);
                 let s: f32 = rng.random_range(rs.s_min..=rs.s_max);
                 let speed: f32 = rng.random_range(rs.speed_min..=rs.speed_max);
@@ -1595,6 +1602,65 @@ mod tests {
 
     /// A 5 s scenario with the host alone, at s = 0 in the centre lane (tests add vehicles).
     const HOST_ONLY: &str = "duration_s = 5.0\n[[vehicles]]\nid = 0\nhost = true\nstyle = \"cooperative\"\ns = 0.0\nlane = \"center\"\nspeed = 20.0\n";
+
+    #[test]
+    fn bodies_are_given_together_within_their_ranges_and_trucks_drawn_apart() {
+        // C24.
+        let truck = format!(
+            "{HOST_ONLY}[[vehicles]]\nid = 1\nstyle = \"conservative\"\ns = 100.0\nlane = \"center\"\nspeed = 20.0\nlength = 16.5\nwidth = 2.55\n"
+        );
+        let s = parse(&truck).unwrap();
+        assert_eq!(s.vehicles[0].body, None, "the planner's car");
+        assert_eq!(s.vehicles[1].body, Some((16.5, 2.55)));
+        for (edit, key, what) in [
+            ("width = 2.55\n", "vehicles[1].width", "together"),
+            ("length = 16.5\n", "vehicles[1].length", "together"),
+            ("length = 16.5", "vehicles[1].length", "[1, 30]"),
+            ("width = 2.55", "vehicles[1].width", "[0.5, 3.5]"),
+        ] {
+            let text = match what {
+                "together" => truck.replace(edit, ""),
+                _ if key.ends_with("length") => truck.replace(edit, "length = 31.0"),
+                _ => truck.replace(edit, "width = 0.2"),
+            };
+            let e = format!("{:#}", parse(&text).unwrap_err());
+            assert!(e.contains(key) && e.contains(what), "{e}");
+        }
+        // Bodies that overlap at the start: 10 m between the centres is clear for cars
+        // only (half lengths 10.65 m with the truck).
+        let close = truck.replace("s = 100.0", "s = 10.0");
+        let e = format!("{:#}", parse(&close).unwrap_err());
+        assert!(e.contains("overlaps vehicles[0]"), "{e}");
+        assert!(parse(&close.replace("length = 16.5", "length = 4.8")).is_ok());
+        // Random trucks: their share, their body, gaps kept bumper to bumper.
+        let random = format!(
+            "duration_s = 5.0\n[road]\nlength_m = 3000.0\n{}[random]\nvehicles = 40\ns_max = 3000.0\ntrucks = 0.25\ntruck = {{ length = 18.0, width = 2.5, desired_speed = 24.0 }}\n",
+            &HOST_ONLY["duration_s = 5.0\n".len()..]
+        );
+        let s = parse(&random).unwrap();
+        let vs = s.vehicles_for_seed(3).unwrap();
+        let trucks: Vec<_> = vs.iter().filter(|v| v.body == Some((18.0, 2.5))).collect();
+        assert!((4..=18).contains(&trucks.len()), "{} trucks of 40", trucks.len());
+        assert!(trucks.iter().all(|v| (21.5..=26.5).contains(&v.desired_speed)));
+        let car = crate::metrics::Footprint::CAR;
+        for (i, a) in vs.iter().enumerate() {
+            for b in &vs[..i] {
+                if (a.state[1] - b.state[1]).abs() < 1.0 {
+                    let gap = (a.state[0] - b.state[0]).abs()
+                        - 0.5 * (a.footprint(car).length + b.footprint(car).length);
+                    assert!(gap >= 10.0 - 1e-3, "vehicles {} and {}: gap {gap}", a.id, b.id);
+                }
+            }
+        }
+        // Without trucks the draws are those from before trucks.
+        let none = random.replace("trucks = 0.25\n", "");
+        let before = parse(&none).unwrap().vehicles_for_seed(3).unwrap();
+        assert!(before.iter().all(|v| v.body.is_none()));
+        let e = format!("{:#}", parse(&random.replace("trucks = 0.25", "trucks = 1.5")).unwrap_err());
+        assert!(e.contains("random.trucks"), "{e}");
+        let e = format!("{:#}", parse(&random.replace("width = 2.5", "width = 4.0")).unwrap_err());
+        assert!(e.contains("random.truck.width"), "{e}");
+    }
 
     #[test]
     fn desired_speed_zero_makes_a_standing_vehicle_traffic_only() {

@@ -773,7 +773,7 @@ impl Figure for SafetyOverTime<'_> {
             &[],
         )?;
         body.draw(&Text::new(
-            "C17: centre distance to the nearest vehicle in conflict (lateral centre separation < car width + 1 m); a gap = none in conflict",
+            "C17: centre distance to the nearest vehicle in conflict (lateral centre separation < the half widths + 1 m); a gap = none in conflict",
             (16, 0),
             font(15),
         ))?;
@@ -899,7 +899,7 @@ impl Figure for Trajectories<'_> {
             &colours.key(&host_style(rec)),
         )?;
         body.draw(&Text::new(
-            "● start   ▪ position every 5 s   box: the car (4.8 m x 1.8 m) at the end; s and d are drawn at different scales",
+            "● start   ▪ position every 5 s   box: the vehicle's body at the end; s and d are drawn at different scales",
             (16, 0),
             font(15),
         ))?;
