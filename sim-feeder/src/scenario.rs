@@ -25,6 +25,8 @@
 //! sigma_s = 0.0                     # m; also sigma_d, sigma_vs, sigma_vd, sigma_as, sigma_ad
 //! hide_desired_speeds = false       # true: 0 (unknown) is sent as the others' desired speed
 //!                                   # (the planner estimates it, C23; the world keeps it)
+//! hide_bodies = false               # true: 0 (unknown: the planner's car) is sent as the
+//!                                   # others' length and width (C24; the world keeps them)
 //!
 //! [faults]                          # seeded, per published state sample
 //! drop = 0.0                        # probabilities in [0, 1]
@@ -186,6 +188,8 @@ struct NoiseSpec {
 struct SensorSpec {
     /// Send 0 (unknown, C23) as every vehicle's desired speed but the host's.
     hide_desired_speeds: bool,
+    /// Send 0 (unknown, C24) as every vehicle's body but the host's.
+    hide_bodies: bool,
     sigma_s: f32,
     sigma_d: f32,
     sigma_vs: f32,
@@ -710,6 +714,9 @@ pub struct Scenario {
     /// The others' desired speeds are not sent (0 on the wire: the planner estimates
     /// them, C23); the world still drives with them.
     pub hide_desired_speeds: bool,
+    /// The others' bodies are not sent (0 on the wire: the planner takes them for its
+    /// car, C24); the world and the metrics still have them.
+    pub hide_bodies: bool,
     /// Faults.
     pub faults: FaultSpec,
     /// Termination.
@@ -1207,6 +1214,7 @@ impl Scenario {
             sigma_w: file.noise.sigma_w,
             sensor_sigma,
             hide_desired_speeds: file.sensor.hide_desired_speeds,
+            hide_bodies: file.sensor.hide_bodies,
             faults: file.faults,
             termination: file.termination,
             snapshot_steps,

@@ -143,6 +143,7 @@ pub struct World {
     sigma_w: f32,
     sensor_sigma: [f32; 6],
     hide_desired_speeds: bool,
+    hide_bodies: bool,
     process: ChaCha8Rng,
     sensor: ChaCha8Rng,
     events: Vec<WorldEvent>,
@@ -225,6 +226,7 @@ impl World {
             sigma_w: scenario.sigma_w,
             sensor_sigma: scenario.sensor_sigma,
             hide_desired_speeds: scenario.hide_desired_speeds,
+            hide_bodies: scenario.hide_bodies,
             process: crate::seeds::rng(seed, crate::seeds::Stream::Process),
             sensor: crate::seeds::rng(seed, crate::seeds::Stream::Sensor),
             events: Vec::new(),
@@ -274,8 +276,16 @@ impl World {
                     v.desired_speed
                 },
                 state: x,
-                length: v.body.length,
-                width: v.body.width,
+                length: if self.hide_bodies && i != self.host {
+                    0.0
+                } else {
+                    v.body.length
+                },
+                width: if self.hide_bodies && i != self.host {
+                    0.0
+                } else {
+                    v.body.width
+                },
             };
             // Scenarios hold at most MAX_VEHICLES vehicles (checked when loading).
             let _ = s.push(w);

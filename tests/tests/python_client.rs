@@ -565,7 +565,9 @@ fn edit_states(dir: &Path, edit: impl Fn(&[&str], &mut Vec<String>)) {
 /// metrics, on three recordings: the paper's lane change as recorded (no contact, on the
 /// road), the same recording edited so that the host drifts over the left edge (off the
 /// road from one step on, with its heading) and so that the slow leader sits on the
-/// host's body for 11 steps (one contact), measured again by `sim-feeder metrics`. The
+/// host's body for 11 steps (one contact), and with the leader made a 16.5 m truck put
+/// where only a truck's body touches the host (one contact, C24), measured again by
+/// `sim-feeder metrics`; the truck's body survives export and import. The
 /// way back: `commonroad_bridge import` makes the exported lane change a sim-feeder
 /// scenario again, whose traffic replays the recording (every traffic position within
 /// 1 mm of the recorded one, whatever the host does). A bent lanelet and a directory
@@ -680,6 +682,53 @@ fn commonroad_round_trip_agrees_with_the_metrics() {
     assert!(
         off_road > 0.0 && off_road < 9.0,
         "the edit takes the host over the edge after step 60: {off_road} s"
+    );
+
+    // Bodies (C24): vehicle 1 made a 16.5 m x 2.55 m truck and put 9 m ahead of the host,
+    // centre to centre, at steps 120-125: clear of a 4.8 m car (4.2 m between them),
+    // touching the truck (half lengths 10.65 m). Both the metrics and CommonRoad (with
+    // the truck's rectangle in the export) count the one contact.
+    let truck = work.join("truck");
+    copy_dir(&rec, &truck);
+    let _ = std::fs::remove_file(truck.join("summary.json"));
+    let host_now = std::cell::RefCell::new(std::collections::HashMap::new());
+    edit_states(&truck, |h, f| {
+        let col = |n: &str| h.iter().position(|c| *c == n).expect("a column");
+        let (step, id, role) = (col("step"), col("id"), col("role"));
+        let (s, d, vd) = (col("s"), col("d"), col("vd"));
+        let (length, width) = (col("length"), col("width"));
+        let k: i64 = f[step].parse().expect("step");
+        if f[role] == "host" {
+            host_now
+                .borrow_mut()
+                .insert(k, (f[s].clone(), f[d].clone(), f[vd].clone()));
+        } else if f[id] == "1" {
+            (f[length], f[width]) = ("16.5".into(), "2.55".into());
+            if (120..=125).contains(&k) {
+                let (hs, hd, hvd) = host_now.borrow().get(&k).cloned().expect("host first");
+                let hs: f64 = hs.parse().expect("s");
+                f[s] = format!("{}", hs + 9.0);
+                (f[d], f[vd]) = (hd, hvd);
+            }
+        }
+    });
+    feeder(
+        &bin,
+        &root,
+        &["metrics", &path(&truck)],
+        &work,
+        "sim-feeder-metrics-truck",
+    );
+    assert_eq!(round_trip(&truck, "truck").0, 1, "the truck's body touches once");
+    let meta = tests::read_json(&work.join("truck-cr").join("export.json"));
+    let xml = work.join("truck-cr").join(meta["scenario"].as_str().expect("scenario"));
+    let toml = work.join("truck.toml");
+    let r = bridge(&["import", &path(&xml), &path(&toml)], "import-truck");
+    assert!(r.ok(), "{}", r.describe("commonroad_bridge import (truck)"));
+    let text = std::fs::read_to_string(&toml).expect("imported");
+    assert!(
+        text.contains("id = 1001\nstyle = \"cooperative\"") && text.contains("length = 16.5\nwidth = 2.55"),
+        "the truck keeps its body through the round trip:\n{text}"
     );
 
     // Import: the exported lane change back as a sim-feeder scenario, run: its traffic

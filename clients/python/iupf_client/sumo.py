@@ -212,6 +212,10 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
     plans = []
     counts = {"plans": 0, "fallbacks": 0, "no_answer": 0, "dropped_over_capacity": 0, "max_seen": 0}
     bodies: dict = {}
+    # Per step, ms: the bridge's own work (everything but waiting for the answer and
+    # SUMO's simulation step), and SUMO's step.
+    bridge_ms: list = []
+    sumo_ms: list = []
     ego: Optional[list] = None
     plan = None
     for _ in range(warm):
@@ -223,6 +227,8 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         ego_desired = min(40.0, sim.vehicle.getAllowedSpeed(EGO) * sim.vehicle.getSpeedFactor(EGO))
     t0_ns = 0
     for k in range(steps + 1):
+        t_step = time.perf_counter()
+        waited = 0.0
         t_ns = t0_ns + k * int(round(ep.dt * 1e9))
         states = {}
         for vid in sim.vehicle.getIDList():
@@ -258,6 +264,7 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                  "length": bodies[v][0], "width": bodies[v][1]}
                 for v in near]
             seq = planner.publish_states(vehicles, host_id=0, sim_time_ns=t_ns, lockstep=True)
+            t_wait = time.perf_counter()
             answer = None
             deadline = time.monotonic() + ep.answer_timeout_s
             while answer is None and time.monotonic() < deadline:
@@ -266,6 +273,7 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                     answer = t
                 else:
                     time.sleep(0.0005)
+            waited = time.perf_counter() - t_wait
             if answer is None:
                 counts["no_answer"] += 1
             else:
@@ -301,12 +309,27 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
             sim.vehicle.setSpeed(EGO, max(0.0, new[2]))
             ego = new
         prev = states
+        t_sim = time.perf_counter()
         sim.simulationStep()
+        stepped = time.perf_counter() - t_sim
+        bridge_ms.append(1e3 * (time.perf_counter() - t_step - waited - stepped))
+        sumo_ms.append(1e3 * stepped)
         if EGO not in sim.vehicle.getIDList():
             log(f"the ego left the simulation at step {k}")
             break
+    counts["bridge_ms"] = _stats(bridge_ms)
+    counts["sumo_step_ms"] = _stats(sumo_ms)
     _write(ep, rows, plans, counts)
     return counts
+
+
+def _stats(xs: list) -> dict:
+    """p50, p99 and max of ``xs`` (closest rank), rounded to microseconds."""
+    if not xs:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    ys = sorted(xs)
+    at = lambda q: ys[min(len(ys) - 1, int(round(q * (len(ys) - 1))))]  # noqa: E731
+    return {"p50": round(at(0.5), 3), "p99": round(at(0.99), 3), "max": round(ys[-1], 3), "n": len(ys)}
 
 
 def _write(ep: Episode, rows, plans, counts) -> None:
