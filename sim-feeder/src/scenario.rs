@@ -1648,15 +1648,28 @@ mod tests {
         let s = parse(&random).unwrap();
         let vs = s.vehicles_for_seed(3).unwrap();
         let trucks: Vec<_> = vs.iter().filter(|v| v.body == Some((18.0, 2.5))).collect();
-        assert!((4..=18).contains(&trucks.len()), "{} trucks of 40", trucks.len());
-        assert!(trucks.iter().all(|v| (21.5..=26.5).contains(&v.desired_speed)));
+        assert!(
+            (4..=18).contains(&trucks.len()),
+            "{} trucks of 40",
+            trucks.len()
+        );
+        assert!(
+            trucks
+                .iter()
+                .all(|v| (21.5..=26.5).contains(&v.desired_speed))
+        );
         let car = crate::metrics::Footprint::CAR;
         for (i, a) in vs.iter().enumerate() {
             for b in &vs[..i] {
                 if (a.state[1] - b.state[1]).abs() < 1.0 {
                     let gap = (a.state[0] - b.state[0]).abs()
                         - 0.5 * (a.footprint(car).length + b.footprint(car).length);
-                    assert!(gap >= 10.0 - 1e-3, "vehicles {} and {}: gap {gap}", a.id, b.id);
+                    assert!(
+                        gap >= 10.0 - 1e-3,
+                        "vehicles {} and {}: gap {gap}",
+                        a.id,
+                        b.id
+                    );
                 }
             }
         }
@@ -1664,9 +1677,15 @@ mod tests {
         let none = random.replace("trucks = 0.25\n", "");
         let before = parse(&none).unwrap().vehicles_for_seed(3).unwrap();
         assert!(before.iter().all(|v| v.body.is_none()));
-        let e = format!("{:#}", parse(&random.replace("trucks = 0.25", "trucks = 1.5")).unwrap_err());
+        let e = format!(
+            "{:#}",
+            parse(&random.replace("trucks = 0.25", "trucks = 1.5")).unwrap_err()
+        );
         assert!(e.contains("random.trucks"), "{e}");
-        let e = format!("{:#}", parse(&random.replace("width = 2.5", "width = 4.0")).unwrap_err());
+        let e = format!(
+            "{:#}",
+            parse(&random.replace("width = 2.5", "width = 4.0")).unwrap_err()
+        );
         assert!(e.contains("random.truck.width"), "{e}");
     }
 

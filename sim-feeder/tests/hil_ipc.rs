@@ -247,6 +247,47 @@ fn lockstep_over_ipc_records_what_in_process_records() {
 }
 
 #[test]
+fn lockstep_over_ipc_carries_the_bodies() {
+    // C24: a truck ahead brakes. The host over iceoryx2 plans what the in-process run
+    // plans, bit for bit, only if every body crossed the shared memory; and with the
+    // truck taken for a car (`hide_bodies`) the plans differ.
+    let work = temp_dir("sc");
+    let sc = scenario(&work, "truck_brake.toml", 6.0, "");
+    let s = lockstep_equals_in_process("bodies", &sc, &["--seed", "2"]);
+    assert_eq!(s["collisions"], 0, "{s}");
+    assert_eq!(s["ipc"]["unanswered"], 0, "{s}");
+    let text = std::fs::read_to_string(&sc).unwrap();
+    let hidden = work.join("hidden.toml");
+    std::fs::write(
+        &hidden,
+        text.replace("[noise]", "[sensor]\nhide_bodies = true\n\n[noise]"),
+    )
+    .unwrap();
+    let digests = |scenario: &Path, out: &Path| {
+        let (ok, log) = run_feeder(
+            &[
+                "run",
+                scenario.to_str().unwrap(),
+                "--in-process",
+                "--seed",
+                "2",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            Duration::from_secs(300),
+        );
+        assert!(ok, "{log}");
+        plan_digests(out)
+    };
+    assert_ne!(
+        digests(&sc, &work.join("sent")),
+        digests(&hidden, &work.join("hidden")),
+        "the bodies change the plans"
+    );
+    let _ = std::fs::remove_dir_all(&work);
+}
+
+#[test]
 fn lockstep_with_faults_terminates_and_still_matches_in_process() {
     let work = temp_dir("sc");
     let sc = scenario(&work, "overtaking.toml", 4.0, "");

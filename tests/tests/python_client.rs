@@ -719,15 +719,22 @@ fn commonroad_round_trip_agrees_with_the_metrics() {
         &work,
         "sim-feeder-metrics-truck",
     );
-    assert_eq!(round_trip(&truck, "truck").0, 1, "the truck's body touches once");
+    assert_eq!(
+        round_trip(&truck, "truck").0,
+        1,
+        "the truck's body touches once"
+    );
     let meta = tests::read_json(&work.join("truck-cr").join("export.json"));
-    let xml = work.join("truck-cr").join(meta["scenario"].as_str().expect("scenario"));
+    let xml = work
+        .join("truck-cr")
+        .join(meta["scenario"].as_str().expect("scenario"));
     let toml = work.join("truck.toml");
     let r = bridge(&["import", &path(&xml), &path(&toml)], "import-truck");
     assert!(r.ok(), "{}", r.describe("commonroad_bridge import (truck)"));
     let text = std::fs::read_to_string(&toml).expect("imported");
     assert!(
-        text.contains("id = 1001\nstyle = \"cooperative\"") && text.contains("length = 16.5\nwidth = 2.55"),
+        text.contains("id = 1001\nstyle = \"cooperative\"")
+            && text.contains("length = 16.5\nwidth = 2.55"),
         "the truck keeps its body through the round trip:\n{text}"
     );
 
