@@ -44,6 +44,10 @@ def parse_args(argv):
                    help="send 0 (unknown) as the others' desired speeds: the planner estimates them (C23)")
     p.add_argument("--trucks", type=float, default=0.0,
                    help="share of SUMO's traffic that are 16.5 m x 2.55 m trucks, in [0, 1] (default 0)")
+    p.add_argument("--window-behind-m", type=float, default=150.0,
+                   help="vehicles up to this far behind the ego are seen (default 150)")
+    p.add_argument("--window-ahead-m", type=float, default=250.0,
+                   help="vehicles up to this far ahead of the ego are seen (default 250)")
     p.add_argument("--host-binary", default="target/release/planner-host")
     p.add_argument("--host-config", default="configs/host.toml")
     p.add_argument("--sim-feeder", default=None, help="sim-feeder binary: writes summary.json")
@@ -55,6 +59,9 @@ def parse_args(argv):
         p.error(f"--duration-s: must be in [1, 3600], got {a.duration_s}")
     if not 0 <= a.warmup_s <= 600:
         p.error(f"--warmup-s: must be in [0, 600], got {a.warmup_s}")
+    for k in ("window_behind_m", "window_ahead_m"):
+        if not 10 <= getattr(a, k) <= 2000:
+            p.error(f"--{k.replace('_', '-')}: must be in [10, 2000] m, got {getattr(a, k)}")
     if not 0 <= a.trucks <= 1:
         p.error(f"--trucks: must be in [0, 1], got {a.trucks}")
     return a
@@ -77,7 +84,7 @@ def main(argv=None):
     a = parse_args(argv)
     ep = Episode(out=a.out, seed=a.seed, density=a.density, duration_s=a.duration_s,
                  warmup_s=a.warmup_s, baseline=a.baseline, hide_desired_speeds=a.hide_desired_speeds,
-                 trucks=a.trucks)
+                 trucks=a.trucks, window_behind_m=a.window_behind_m, window_ahead_m=a.window_ahead_m)
     if a.baseline:
         counts = run_episode(ep)
     else:

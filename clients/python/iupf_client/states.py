@@ -86,7 +86,16 @@ def _integer(x: Any, where: str, lo: int, hi: int, what: str) -> int:
     return x
 
 
+def _fine(x: Any) -> bool:
+    """The common case, checked first: a finite float that fits f32 (``x - x`` is 0 only
+    if finite), without the ABC checks and the error texts, which cost most of a
+    64-vehicle sample's validation."""
+    return type(x) is float and x - x == 0.0 and -F32_MAX <= x <= F32_MAX
+
+
 def _real(x: Any, where: str) -> float:
+    if _fine(x):
+        return x
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         raise InvalidTypeError(where, f"must be a number, not {type(x).__name__} {x!r}")
     x = float(x)
@@ -166,19 +175,28 @@ def fill_vehicle(out: wire.WireVehicle, v: Any, where: str) -> int:
         raise InvalidValueError(
             f"{where}.state", f"needs 6 numbers [s, d, vs, vd, as, ad], got {len(state)}"
         )
-    values = [_real(x, f"{where}.state[{i}] ({STATE_NAMES[i]})") for i, x in enumerate(state)]
+    values = [x if _fine(x) else _real(x, f"{where}.state[{i}] ({STATE_NAMES[i]})") for i, x in enumerate(state)]
     style = _style(f["style"], f"{where}.style")
-    aggressiveness = _unit(f["aggressiveness"], f"{where}.aggressiveness")
-    reaction_time = _unit(f["reaction_time"], f"{where}.reaction_time")
-    social_awareness = _unit(f["social_awareness"], f"{where}.social_awareness")
-    desired_speed = _real(f["desired_speed"], f"{where}.desired_speed")
+
+    def unit(k: str) -> float:
+        x = f[k]
+        return x if _fine(x) and 0.0 <= x <= 1.0 else _unit(x, f"{where}.{k}")
+
+    aggressiveness = unit("aggressiveness")
+    reaction_time = unit("reaction_time")
+    social_awareness = unit("social_awareness")
+    desired_speed = f["desired_speed"]
+    if not _fine(desired_speed):
+        desired_speed = _real(desired_speed, f"{where}.desired_speed")
     if desired_speed < 0.0:
         raise InvalidValueError(
             f"{where}.desired_speed", f"{desired_speed} m/s is negative (0 selects the style's default)"
         )
     body = []
     for k, (lo, hi) in (("length", wire.BODY_LENGTH_M), ("width", wire.BODY_WIDTH_M)):
-        x = _real(f[k], f"{where}.{k}")
+        x = f[k]
+        if not _fine(x):
+            x = _real(x, f"{where}.{k}")
         if x != 0.0 and not lo <= x <= hi:
             raise InvalidValueError(
                 f"{where}.{k}", f"{x} m is outside [{lo}, {hi}] (0: not known, the planner's car)"
@@ -190,8 +208,7 @@ def fill_vehicle(out: wire.WireVehicle, v: Any, where: str) -> int:
     out.reaction_time = reaction_time
     out.social_awareness = social_awareness
     out.desired_speed = desired_speed
-    for i, x in enumerate(values):
-        out.state[i] = x
+    out.state[:] = values
     out.length, out.width = body
     return vid
 

@@ -25,6 +25,7 @@ SUMO type's length and width (C24): cars of 4.8 m x 1.8 m (the ego one of them) 
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import random
@@ -34,6 +35,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
+from .decode import ReceivedTrajectory
 from .selection import lane_of, select_within_capacity
 
 LENGTH = 4.8
@@ -44,6 +46,8 @@ TRUCK_WIDTH = 2.55
 TRUCK_MAX_SPEED = 25.0
 EGO = "ego"
 CAPACITY = 64
+#: The bridge reads the vehicles within the window and this much beyond it, m.
+NEAR_MARGIN_M = 50.0
 
 
 @dataclass
@@ -192,11 +196,13 @@ def _body(sim, vid: str) -> tuple:
     return sim.vehicle.getLength(vid), sim.vehicle.getWidth(vid)
 
 
-def _vehicle_state(sim, vid: str, frenet: Frenet, prev: dict, dt: float) -> list:
-    x, y = sim.vehicle.getPosition(vid)
-    s, d = frenet.of(x, y, sim.vehicle.getLength(vid))
-    vs = sim.vehicle.getSpeed(vid)
-    a = sim.vehicle.getAcceleration(vid)
+def _vehicle_state(sim, vid: str, frenet: Frenet, prev: dict, dt: float, seen=None, length=None) -> list:
+    """``[s, d, s', d', s'', d'']`` of ``vid``; ``seen``: its ``(position, speed,
+    acceleration)`` already read (a context subscription), ``length`` its body's."""
+    if seen is None:
+        seen = (sim.vehicle.getPosition(vid), sim.vehicle.getSpeed(vid), sim.vehicle.getAcceleration(vid))
+    (x, y), vs, a = seen
+    s, d = frenet.of(x, y, sim.vehicle.getLength(vid) if length is None else length)
     p = prev.get(vid)
     vd = (d - p[1]) / dt if p is not None else 0.0
     ad = (vd - p[3]) / dt if p is not None else 0.0
@@ -204,6 +210,18 @@ def _vehicle_state(sim, vid: str, frenet: Frenet, prev: dict, dt: float) -> list
 
 
 def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
+    # The cyclic collector's pauses grow with the recorded rows (tens of ms late in an
+    # episode): off while the episode runs, the rows hold no cycles.
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        return _loop_steps(ep, sim, frenet, planner, log)
+    finally:
+        if gc_was:
+            gc.enable()
+
+
+def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
     steps = int(round(ep.duration_s / ep.dt))
     warm = int(round(ep.warmup_s / ep.dt))
     ids = {EGO: 0}
@@ -222,6 +240,24 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         sim.simulationStep()
     for vid in sim.vehicle.getIDList():
         prev[vid] = _vehicle_state(sim, vid, frenet, {}, ep.dt)
+    # Every vehicle near the ego in one call per step: a context subscription of their
+    # position, speed and acceleration within the window's reach and 50 m beyond (so that
+    # a vehicle entering the window has a previous state for its lateral speed).
+    c = sim.constants
+    reach = max(ep.window_behind_m, ep.window_ahead_m) + NEAR_MARGIN_M
+    subscribed = EGO in prev
+    if subscribed:
+        sim.vehicle.subscribeContext(
+            EGO, c.CMD_GET_VEHICLE_VARIABLE, reach, [c.VAR_POSITION, c.VAR_SPEED, c.VAR_ACCELERATION]
+        )
+    desired: dict = {}
+
+    def desired_of(v: str) -> float:
+        # The lane's limit times the driver's speed factor: constant on this road.
+        if v not in desired:
+            desired[v] = min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v))
+        return desired[v]
+
     ego_desired = 0.0
     if EGO in prev:
         ego_desired = min(40.0, sim.vehicle.getAllowedSpeed(EGO) * sim.vehicle.getSpeedFactor(EGO))
@@ -231,10 +267,20 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         waited = 0.0
         t_ns = t0_ns + k * int(round(ep.dt * 1e9))
         states = {}
-        for vid in sim.vehicle.getIDList():
-            states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt)
-            if vid not in bodies:
-                bodies[vid] = _body(sim, vid)
+        # Only the vehicles near the ego: SUMO holds hundreds on the 8 km road. The
+        # subscription's results (after the first step; a full scan before).
+        around = sim.vehicle.getContextSubscriptionResults(EGO) if subscribed else None
+        if around:
+            for vid, r in around.items():
+                if vid not in bodies:
+                    bodies[vid] = _body(sim, vid)
+                seen = (r[c.VAR_POSITION], r[c.VAR_SPEED], r[c.VAR_ACCELERATION])
+                states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt, seen, bodies[vid][0])
+        else:
+            for vid in sim.vehicle.getIDList():
+                if vid not in bodies:
+                    bodies[vid] = _body(sim, vid)
+                states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt, None, bodies[vid][0])
         if ego is None or ep.baseline:
             if EGO not in states:
                 raise RuntimeError(
@@ -259,21 +305,23 @@ def _loop(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
             vehicles = [{"id": 0, "state": ego, "desired_speed": ego_desired,
                          "length": bodies[EGO][0], "width": bodies[EGO][1]}] + [
                 {"id": ids[v], "state": states[v],
-                 "desired_speed": 0.0 if ep.hide_desired_speeds
-                 else min(40.0, sim.vehicle.getAllowedSpeed(v) * sim.vehicle.getSpeedFactor(v)),
+                 "desired_speed": 0.0 if ep.hide_desired_speeds else desired_of(v),
                  "length": bodies[v][0], "width": bodies[v][1]}
                 for v in near]
             seq = planner.publish_states(vehicles, host_id=0, sim_time_ns=t_ns, lockstep=True)
             t_wait = time.perf_counter()
-            answer = None
+            raw = None
             deadline = time.monotonic() + ep.answer_timeout_s
-            while answer is None and time.monotonic() < deadline:
-                t = planner.receive_trajectory()
+            while raw is None and time.monotonic() < deadline:
+                t = planner.receive_trajectory_raw()
                 if t is not None and t.answers_epoch == planner.epoch and t.answers_sequence == seq:
-                    answer = t
+                    raw = t
                 else:
                     time.sleep(0.0005)
             waited = time.perf_counter() - t_wait
+            # Decoded outside the wait: the bridge's own work (it follows the plan and
+            # needs no predictions).
+            answer = None if raw is None else ReceivedTrajectory.of(raw, predictions=False)
             if answer is None:
                 counts["no_answer"] += 1
             else:
