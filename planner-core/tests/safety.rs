@@ -377,9 +377,10 @@ fn a_long_vehicle_ahead_is_judged_by_its_rear() {
 
 #[test]
 fn a_wide_host_keeps_its_own_body_on_the_road() {
-    // C24: a 2.55 m wide host drifting toward the edge (its body 0.35 m inside it): every
-    // planner's published plan keeps the wide body, at its heading, on the road, where
-    // the car's width would allow 0.375 m more.
+    // C24: a 2.55 m wide, 16.5 m long host drifting toward an edge from states it can
+    // still stop in on the road (its body 0.35 m inside the edge at 0.3 m/s, or 3.2 m
+    // from the centre at 0.8 m/s): every planner's published plan, and the cost that
+    // ignores the road, keeps the wide body, at its heading, on the road.
     let body = (16.5, 2.55);
     let mut configs: Vec<PlannerConfig> = PlannerKind::ALL
         .iter()
@@ -392,7 +393,7 @@ fn a_wide_host_keeps_its_own_body_on_the_road() {
     configs.push(cost_ignoring_the_road());
     for c in configs {
         let kind = c.planner;
-        for (d, vd) in [(4.0f32, 0.3f32), (-4.0, -0.3), (3.6, 0.8), (0.0, 1.2)] {
+        for (d, vd) in [(4.0f32, 0.3f32), (-4.0, -0.3), (3.2, 0.8), (0.0, 1.2)] {
             let mut host = vehicle(0, 200.0, d, 22.0);
             host.state[VD] = vd;
             (host.length, host.width) = body;
