@@ -196,6 +196,15 @@ def _body(sim, vid: str) -> tuple:
     return sim.vehicle.getLength(vid), sim.vehicle.getWidth(vid)
 
 
+def _present(sim, vid: str) -> bool:
+    """Whether SUMO still has vehicle ``vid``."""
+    try:
+        sim.vehicle.getLaneIndex(vid)
+        return True
+    except sim.TraCIException:
+        return False
+
+
 def _vehicle_state(sim, vid: str, frenet: Frenet, prev: dict, dt: float, seen=None, length=None) -> list:
     """``[s, d, s', d', s'', d'']`` of ``vid``; ``seen``: its ``(position, speed,
     acceleration)`` already read (a context subscription), ``length`` its body's."""
@@ -362,7 +371,9 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         stepped = time.perf_counter() - t_sim
         bridge_ms.append(1e3 * (time.perf_counter() - t_step - waited - stepped))
         sumo_ms.append(1e3 * stepped)
-        if EGO not in sim.vehicle.getIDList():
+        # One query for the ego, not the list of every vehicle (SUMO's ids of a vehicle
+        # that has left are gone).
+        if not _present(sim, EGO):
             log(f"the ego left the simulation at step {k}")
             break
     counts["bridge_ms"] = _stats(bridge_ms)
