@@ -323,6 +323,18 @@ impl SafeGap {
     }
 }
 
+/// A neighbour at one step, as the per-step terms see it.
+#[derive(Clone, Copy, Debug)]
+struct Other<'t> {
+    /// Its `[s, d, s', d']`.
+    t: &'t [f32],
+    /// The two bodies' half lengths and half widths, summed (C24): the centre offsets
+    /// below which they overlap.
+    both: (f32, f32),
+    /// Its candidate's probability.
+    p: f32,
+}
+
 /// `sign(x) max(0, |x| - extent)` and its derivative.
 #[inline]
 fn clearance(x: f32, extent: f32) -> (f32, f32) {
@@ -465,40 +477,31 @@ impl BestResponse<'_> {
             let Some(n) = self.neighbours.get(i as usize) else {
                 continue;
             };
-            let t = &n.track[kk * 4..kk * 4 + 4];
-            let both = (self.half.0 + n.half.0, self.half.1 + n.half.1);
+            let o = Other {
+                t: &n.track[kk * 4..kk * 4 + 4],
+                both: (self.half.0 + n.half.0, self.half.1 + n.half.1),
+                p: n.p,
+            };
             if wc != 0.0 {
-                self.contact(x, t, both, n.p, derivs, c);
+                self.contact(x, &o, derivs, c);
             }
             if let Some(g) = &self.safe_gap {
-                self.gap(g, x, t, both, n.p, derivs, c);
+                self.gap(g, x, &o, derivs, c);
             }
             if wr == 0.0 && ws == 0.0 {
                 continue;
             }
-            let footprint = if self.risk_at_clearance {
-                both
-            } else {
-                (0.0, 0.0)
-            };
-            self.risk_of(x, (t, footprint), n, derivs, &mut acc, c);
+            self.risk_of(x, &o, n, derivs, &mut acc, c);
         }
         c.terms[term::RISK] = wr * acc.risk * self.dt;
         c.terms[term::SOCIAL] = ws * acc.social * self.dt;
     }
 
-    /// Contact: penetration of the bodies (half extents summed in `both`) along the
-    /// shallower axis, pushed out along that axis (C14 with footprints, C24).
+    /// Contact: penetration of the bodies along the shallower axis, pushed out along that
+    /// axis (C14 with footprints, C24).
     #[inline]
-    fn contact(
-        &self,
-        x: &State,
-        t: &[f32],
-        both: (f32, f32),
-        p: f32,
-        derivs: bool,
-        c: &mut StepCost,
-    ) {
+    fn contact(&self, x: &State, o: &Other<'_>, derivs: bool, c: &mut StepCost) {
+        let (t, both, p) = (o.t, o.both, o.p);
         let (rs, rd) = (x[S] - t[0], x[D] - t[1]);
         let (ps, pd) = (both.0 - rs.abs(), both.1 - rd.abs());
         if ps > 0.0 && pd > 0.0 {
@@ -516,20 +519,10 @@ impl BestResponse<'_> {
         }
     }
 
-    /// The safe gap to a neighbour ahead (C22; the bodies' half extents summed in
-    /// `both`, C24).
+    /// The safe gap to a neighbour ahead (C22, bumper to bumper with both bodies, C24).
     #[inline]
-    #[allow(clippy::too_many_arguments)]
-    fn gap(
-        &self,
-        g: &SafeGap,
-        x: &State,
-        t: &[f32],
-        both: (f32, f32),
-        p: f32,
-        derivs: bool,
-        c: &mut StepCost,
-    ) {
+    fn gap(&self, g: &SafeGap, x: &State, o: &Other<'_>, derivs: bool, c: &mut StepCost) {
+        let (t, both, p) = (o.t, o.both, o.p);
         if t[0] <= x[S] || g.weight == 0.0 {
             return;
         }
@@ -560,12 +553,18 @@ impl BestResponse<'_> {
     fn risk_of(
         &self,
         x: &State,
-        (t, footprint): (&[f32], (f32, f32)),
+        o: &Other<'_>,
         n: &Neighbour<'_>,
         derivs: bool,
         acc: &mut NeighbourRisk,
         c: &mut StepCost,
     ) {
+        let t = o.t;
+        let footprint = if self.risk_at_clearance {
+            o.both
+        } else {
+            (0.0, 0.0)
+        };
         let (wr, ws) = (acc.wr, acc.ws);
         let dt = self.dt;
         let (ds, fs) = clearance(x[S] - t[0], footprint.0);

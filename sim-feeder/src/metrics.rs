@@ -629,13 +629,14 @@ impl Metrics {
                 self.warning_s += self.dt;
             }
         }
-        // Contact episodes, every pair.
+        // Contact episodes, every pair (each body looked up once per step).
+        let bodies: Vec<Footprint> = vehicles.iter().map(|(id, _)| self.body(*id)).collect();
         for i in 0..vehicles.len() {
             for j in 0..i {
                 let (a, xa) = vehicles[i];
                 let (b, xb) = vehicles[j];
                 let key = (a.min(b), a.max(b));
-                let now = boxes_overlap(&xa, &self.body(a), &xb, &self.body(b));
+                let now = boxes_overlap(&xa, &bodies[i], &xb, &bodies[j]);
                 let before = self.contact.get(&key).copied().unwrap_or(false);
                 if now && !before {
                     if a == self.host_id || b == self.host_id {
