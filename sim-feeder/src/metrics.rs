@@ -59,6 +59,15 @@ pub struct Footprint {
     pub width: f32,
 }
 
+impl From<planner_core::dynamics::Body> for Footprint {
+    fn from(b: planner_core::dynamics::Body) -> Self {
+        Self {
+            length: b.length,
+            width: b.width,
+        }
+    }
+}
+
 impl Footprint {
     /// The paper's 4.8 m x 1.8 m car.
     pub const CAR: Self = Self {

@@ -673,12 +673,21 @@ pub struct VehicleInit {
 
 impl VehicleInit {
     /// Its body, with `car` where the scenario gives none.
-    pub fn footprint(&self, car: crate::metrics::Footprint) -> crate::metrics::Footprint {
+    pub fn body_or(&self, car: planner_core::dynamics::Body) -> planner_core::dynamics::Body {
         self.body
-            .map_or(car, |(length, width)| crate::metrics::Footprint {
+            .map_or(car, |(length, width)| planner_core::dynamics::Body {
                 length,
                 width,
             })
+    }
+
+    /// [`Self::body_or`] as the metrics' footprint.
+    pub fn footprint(&self, car: crate::metrics::Footprint) -> crate::metrics::Footprint {
+        self.body_or(planner_core::dynamics::Body {
+            length: car.length,
+            width: car.width,
+        })
+        .into()
     }
 }
 

@@ -140,15 +140,11 @@ pub fn run<L: PlannerLink>(
     let mut traj = Box::new(Trajectory::ZERO);
     let mut grids = Box::new(FieldGrids::ZERO);
     let mut exec = Executor::new();
-    let body_of = |b: &planner_core::dynamics::Body| Footprint {
-        length: b.length,
-        width: b.width,
-    };
-    let fp = body_of(&world.vehicles[host_index].body);
+    let fp = Footprint::from(world.vehicles[host_index].body);
     let bodies = world
         .vehicles
         .iter()
-        .map(|v| (v.init.id, body_of(&v.body)))
+        .map(|v| (v.init.id, Footprint::from(v.body)))
         .collect();
     let mut metrics = Metrics::new(dt, sc.road, host_id, fp).with_bodies(bodies);
     let mut inputs = vec![[0.0f32; 2]; n];

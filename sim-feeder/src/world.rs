@@ -191,7 +191,7 @@ impl World {
                     Control::Idm
                 };
                 Vehicle {
-                    body: v.body.map_or(car, |(length, width)| Body { length, width }),
+                    body: v.body_or(car),
                     init: v.clone(),
                     control,
                     behaviour,
