@@ -28,8 +28,10 @@ configuration (off road, below the minimum speed, above ``v_max``) is judged by 
 which answers with an ``invalid_input`` fallback and counts the reason in its diagnostics.
 """
 
+import ctypes
 import math
 import numbers
+import struct
 from collections import abc
 from typing import Any, Iterable, NamedTuple, Sequence
 
@@ -213,6 +215,54 @@ def fill_vehicle(out: wire.WireVehicle, v: Any, where: str) -> int:
     return vid
 
 
+#: One ``WireVehicle`` as ``struct`` packs it (the ctypes layout: little-endian, no padding).
+_PACK = struct.Struct("<II12f")
+_VEHICLES_AT = wire.VehicleStates.vehicles.offset
+if _PACK.size != ctypes.sizeof(wire.WireVehicle):  # the wire mirror changed: follow it here
+    raise ImportError(f"_PACK is {_PACK.size} bytes, WireVehicle {ctypes.sizeof(wire.WireVehicle)}")
+_KEY_SET = frozenset(_DICT_KEYS)
+_STYLE_CODES = {name: i for i, name in enumerate(wire.STYLES)}
+_LENGTH_LO, _LENGTH_HI = wire.BODY_LENGTH_M
+_WIDTH_LO, _WIDTH_HI = wire.BODY_WIDTH_M
+_AGG, _REACT, _SOCIAL = (_DEFAULTS[k] for k in ("aggressiveness", "reaction_time", "social_awareness"))
+_DESIRED, _LENGTH, _WIDTH = (_DEFAULTS[k] for k in ("desired_speed", "length", "width"))
+
+
+def _packed(v: Any):
+    """The wire values of a vehicle given the common way (a dict of known keys, an int
+    id, a list or tuple of six floats, floats everywhere else, every value in its range),
+    in ``_PACK``'s order; ``None`` for anything else, which :func:`fill_vehicle` then
+    judges (and converts, or refuses with the error naming the item). Both write the
+    same bytes (``struct``'s f32 and ctypes' are the same C conversion; the layout test
+    checks it)."""
+    if type(v) is not dict or not _KEY_SET.issuperset(v):
+        return None
+    vid = v.get("id")
+    state = v.get("state")
+    if type(vid) is not int or not 0 <= vid <= U32_MAX:
+        return None
+    if type(state) is not list and type(state) is not tuple or len(state) != 6:
+        return None
+    code = _STYLE_CODES.get(v.get("style", "cooperative"))
+    if code is None:
+        return None
+    g = v.get
+    vals = (g("aggressiveness", _AGG), g("reaction_time", _REACT), g("social_awareness", _SOCIAL),
+            g("desired_speed", _DESIRED), *state, g("length", _LENGTH), g("width", _WIDTH))
+    for x in vals:
+        if type(x) is not float or x - x != 0.0 or not -F32_MAX <= x <= F32_MAX:
+            return None
+    agg, react, social, desired = vals[:4]
+    length, width = vals[10], vals[11]
+    if not (0.0 <= agg <= 1.0 and 0.0 <= react <= 1.0 and 0.0 <= social <= 1.0 and desired >= 0.0):
+        return None
+    if length != 0.0 and not _LENGTH_LO <= length <= _LENGTH_HI:
+        return None
+    if width != 0.0 and not _WIDTH_LO <= width <= _WIDTH_HI:
+        return None
+    return (vid, code, *vals)
+
+
 def build_states(vehicles: Iterable[Any], host_id: Any) -> wire.VehicleStates:
     """A zeroed :class:`wire.VehicleStates` with ``host_id``, ``count`` and the vehicles
     filled in, everything validated (the header is left to the sender)."""
@@ -228,8 +278,15 @@ def build_states(vehicles: Iterable[Any], host_id: Any) -> wire.VehicleStates:
     hid = _integer(host_id, "host_id", 0, U32_MAX, "host id")
     out = wire.VehicleStates()
     seen = {}
+    pack = _PACK.pack_into
+    size = _PACK.size
     for i, v in enumerate(vehicles):
-        vid = fill_vehicle(out.vehicles[i], v, f"vehicles[{i}]")
+        fast = _packed(v)
+        if fast is not None:
+            pack(out, _VEHICLES_AT + i * size, *fast)
+            vid = fast[0]
+        else:
+            vid = fill_vehicle(out.vehicles[i], v, f"vehicles[{i}]")
         if vid in seen:
             raise InvalidValueError(
                 f"vehicles[{i}]", f"id {vid} is used by vehicles[{seen[vid]}] too; ids must be unique"

@@ -48,6 +48,11 @@ EGO = "ego"
 CAPACITY = 64
 #: The bridge reads the vehicles within the window and this much beyond it, m.
 NEAR_MARGIN_M = 50.0
+#: The parts of a step's bridge time in ``run.json`` ``counts.bridge_parts_ms``: reading
+#: the vehicles around the ego, the capacity selection, the sample's dicts, validating
+#: and sending it (with the notification), decoding the answer, following the plan, the
+#: recording's rows, moving the ego in SUMO.
+PARTS = ("read", "select", "samples", "publish", "decode", "follow", "record", "move")
 
 
 @dataclass
@@ -243,6 +248,8 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
     # SUMO's simulation step), and SUMO's step.
     bridge_ms: list = []
     sumo_ms: list = []
+    # The bridge's time by part, ms per step (`counts.bridge_parts_ms`): where it goes.
+    parts: dict = {p: [] for p in PARTS}
     ego: Optional[list] = None
     plan = None
     for _ in range(warm):
@@ -274,6 +281,7 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
     for k in range(steps + 1):
         t_step = time.perf_counter()
         waited = 0.0
+        spent = dict.fromkeys(PARTS, 0.0)
         t_ns = t0_ns + k * int(round(ep.dt * 1e9))
         states = {}
         # Only the vehicles near the ego: SUMO holds hundreds on the 8 km road. The
@@ -290,6 +298,8 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                 if vid not in bodies:
                     bodies[vid] = _body(sim, vid)
                 states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt, None, bodies[vid][0])
+        t_mark = time.perf_counter()
+        spent["read"] = t_mark - t_step
         if ego is None or ep.baseline:
             if EGO not in states:
                 raise RuntimeError(
@@ -306,6 +316,8 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         near = chosen.kept
         for v in near:
             ids.setdefault(v, len(ids))
+        t_now = time.perf_counter()
+        spent["select"], t_mark = t_now - t_mark, t_now
         control = "sumo" if ep.baseline else "planner"
         jerk = ("", "")
         if not ep.baseline and k < steps:
@@ -317,8 +329,11 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                  "desired_speed": 0.0 if ep.hide_desired_speeds else desired_of(v),
                  "length": bodies[v][0], "width": bodies[v][1]}
                 for v in near]
+            t_now = time.perf_counter()
+            spent["samples"], t_mark = t_now - t_mark, t_now
             seq = planner.publish_states(vehicles, host_id=0, sim_time_ns=t_ns, lockstep=True)
             t_wait = time.perf_counter()
+            spent["publish"] = t_wait - t_mark
             raw = None
             deadline = time.monotonic() + ep.answer_timeout_s
             while raw is None and time.monotonic() < deadline:
@@ -330,6 +345,7 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
             waited = time.perf_counter() - t_wait
             # Decoded outside the wait: the bridge's own work (it follows the plan and
             # needs no predictions).
+            t_mark = time.perf_counter()
             answer = None if raw is None else ReceivedTrajectory.of(raw, predictions=False)
             if answer is None:
                 counts["no_answer"] += 1
@@ -341,6 +357,8 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                     plan = answer
                 else:
                     counts["fallbacks"] += 1
+            t_now = time.perf_counter()
+            spent["decode"], t_mark = t_now - t_mark, t_now
         lane = lane_of(ego[1], ep.lane_width, ep.lanes)
         next_ns = t_ns + int(round(ep.dt * 1e9))
         if not ep.baseline and k < steps:
@@ -352,6 +370,8 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
                 control = "stop_in_lane"
                 v = max(0.0, ego[2] - 3.0 * ep.dt)
                 new = [ego[0] + 0.5 * (ego[2] + v) * ep.dt, ego[1], v, 0.0, -3.0 if v > 0 else 0.0, 0.0]
+        t_now = time.perf_counter()
+        spent["follow"], t_mark = t_now - t_mark, t_now
         rows.append((k, ego, 0, "host", control, jerk, lane, bodies[EGO]))
         for v in near:
             st = states[v]
@@ -362,15 +382,23 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         if not ep.baseline:
             x, y = frenet.to_xy(new[0], new[1], bodies[EGO][0])
             angle = 90.0 - math.degrees(math.atan2(new[3], max(new[2], 0.1)))
+            t_now = time.perf_counter()
+            spent["record"], t_mark = t_now - t_mark, t_now
             sim.vehicle.moveToXY(EGO, "road", -1, x, y, angle=angle, keepRoute=2)
             sim.vehicle.setSpeed(EGO, max(0.0, new[2]))
             ego = new
+        else:
+            t_now = time.perf_counter()
+            spent["record"], t_mark = t_now - t_mark, t_now
         prev = states
         t_sim = time.perf_counter()
+        spent["move"] = t_sim - t_mark
         sim.simulationStep()
         stepped = time.perf_counter() - t_sim
         bridge_ms.append(1e3 * (time.perf_counter() - t_step - waited - stepped))
         sumo_ms.append(1e3 * stepped)
+        for p in PARTS:
+            parts[p].append(1e3 * spent[p])
         # One query for the ego, not the list of every vehicle (SUMO's ids of a vehicle
         # that has left are gone).
         if not _present(sim, EGO):
@@ -378,6 +406,7 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
             break
     counts["bridge_ms"] = _stats(bridge_ms)
     counts["sumo_step_ms"] = _stats(sumo_ms)
+    counts["bridge_parts_ms"] = {p: _stats(xs) for p, xs in parts.items()}
     _write(ep, rows, plans, counts)
     return counts
 

@@ -73,6 +73,36 @@ class GoodInput(unittest.TestCase):
         m = build_states([car(2**32 - 1)], host_id=2**32 - 1)
         self.assertEqual(m.vehicles[0].id, 2**32 - 1)
 
+    def test_the_packed_path_writes_what_the_checked_one_does(self):
+        # build_states packs the common case (dicts of floats) with struct; fill_vehicle
+        # (ctypes, field by field) is the reference: the same bytes, values that round,
+        # subnormals, -0.0, the largest f32 and the range ends included.
+        import ctypes
+        import random
+
+        from iupf_client.states import fill_vehicle
+
+        rng = random.Random(7)
+        edge = [0.0, -0.0, 1e-45, -1e-40, 0.1, 1.0 / 3.0, 3.4028234663852886e38, -3.4e38, 123456.789]
+        vehicles = []
+        for i in range(wire.MAX_VEHICLES):
+            state = [rng.choice(edge) if rng.random() < 0.3 else rng.uniform(-1e4, 1e4) for _ in range(6)]
+            v = {"id": i * 977, "state": state if i % 2 else tuple(state),
+                 "style": wire.STYLES[i % len(wire.STYLES)],
+                 "aggressiveness": rng.choice([0.0, 1.0, rng.random()]),
+                 "desired_speed": rng.choice([0.0, rng.uniform(0, 60)])}
+            if i % 3:
+                v["length"] = rng.choice([0.0, wire.BODY_LENGTH_M[0], wire.BODY_LENGTH_M[1], rng.uniform(1, 30)])
+                v["width"] = rng.choice([0.0, wire.BODY_WIDTH_M[0], wire.BODY_WIDTH_M[1], rng.uniform(0.5, 3.5)])
+            vehicles.append(v)
+        m = build_states(vehicles, host_id=0)
+        ref = wire.VehicleStates()
+        for i, v in enumerate(vehicles):
+            fill_vehicle(ref.vehicles[i], v, f"vehicles[{i}]")
+        ref.host_id, ref.count = 0, len(vehicles)
+        self.assertEqual(bytes(m), bytes(ref))
+        self.assertEqual(ctypes.sizeof(m), ctypes.sizeof(ref))
+
 
 class BadInput(unittest.TestCase):
     def bad(self, kind, vehicles, host_id=0, *, mentions=()):
