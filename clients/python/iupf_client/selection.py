@@ -75,26 +75,33 @@ def select_within_capacity(
     room = max(0, capacity - 1)
     hs, hd, hv = float(host[0]), float(host[1]), float(host[2])
 
-    def order(item):
-        key, st = item
-        return (time_gap(host, st), abs(float(st[0]) - hs), str(key))
-
-    def in_zone(st) -> bool:
-        reach = max(CONFLICT_MIN_M, CONFLICT_TIME_S * max(hv, float(st[2])))
-        return abs(float(st[0]) - hs) <= reach and abs(float(st[1]) - hd) < CONFLICT_LANES * lane_width
-
-    zone = sorted((o for o in others if in_zone(o[1])), key=order)
-    rest = [o for o in others if not in_zone(o[1])]
-    per_lane: List[List[Tuple[Hashable, Sequence[float]]]] = [[] for _ in range(lanes)]
-    for o in rest:
-        per_lane[lane_of(o[1][1], lane_width, lanes)].append(o)
+    v_host = max(hv, MIN_SPEED)
+    wide = CONFLICT_LANES * lane_width
+    # Each vehicle's sort key (time gap, distance, key) and where it goes, computed once.
+    zone: List[Tuple[Tuple[float, float, str], Hashable]] = []
+    per_lane: List[List[Tuple[Tuple[float, float, str], Hashable]]] = [[] for _ in range(lanes)]
+    for key, st in others:
+        s, d, v = float(st[0]), float(st[1]), float(st[2])
+        ds = s - hs
+        gap = ds / v_host if ds >= 0.0 else -ds / max(v, MIN_SPEED)
+        item = ((gap, abs(ds), str(key)), key)
+        reach = max(CONFLICT_MIN_M, CONFLICT_TIME_S * max(hv, v))
+        if abs(ds) <= reach and abs(d - hd) < wide:
+            zone.append(item)
+        else:
+            per_lane[lane_of(d, lane_width, lanes)].append(item)
+    zone.sort(key=_first)
     for q in per_lane:
-        q.sort(key=order)
-    kept = [k for k, _ in zone[:room]]
+        q.sort(key=_first)
+    kept = [k for _, k in zone[:room]]
     rank = 0
     while len(kept) < room and any(rank < len(q) for q in per_lane):
         for q in per_lane:
             if rank < len(q) and len(kept) < room:
-                kept.append(q[rank][0])
+                kept.append(q[rank][1])
         rank += 1
     return Selection(kept=kept, dropped=len(others) - len(kept), in_conflict_zone=min(len(zone), room))
+
+
+def _first(item):
+    return item[0]

@@ -266,6 +266,7 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         sim.vehicle.subscribeContext(
             EGO, c.CMD_GET_VEHICLE_VARIABLE, reach, [c.VAR_POSITION, c.VAR_SPEED, c.VAR_ACCELERATION]
         )
+    pos_key, speed_key, acc_key = c.VAR_POSITION, c.VAR_SPEED, c.VAR_ACCELERATION
     desired: dict = {}
 
     def desired_of(v: str) -> float:
@@ -288,11 +289,22 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
         # subscription's results (after the first step; a full scan before).
         around = sim.vehicle.getContextSubscriptionResults(EGO) if subscribed else None
         if around:
+            # _vehicle_state written out (the same arithmetic): a call per vehicle is a
+            # good part of this loop's cost at 60-90 vehicles.
+            y0, dt = frenet.y0, ep.dt
             for vid, r in around.items():
-                if vid not in bodies:
-                    bodies[vid] = _body(sim, vid)
-                seen = (r[c.VAR_POSITION], r[c.VAR_SPEED], r[c.VAR_ACCELERATION])
-                states[vid] = _vehicle_state(sim, vid, frenet, prev, ep.dt, seen, bodies[vid][0])
+                body = bodies.get(vid)
+                if body is None:
+                    body = bodies[vid] = _body(sim, vid)
+                (x, y), vs, a = r[pos_key], r[speed_key], r[acc_key]
+                s, d = x - body[0] / 2, y - y0
+                p = prev.get(vid)
+                if p is None:
+                    states[vid] = [s, d, vs, 0.0, a, 0.0]
+                else:
+                    vd = (d - p[1]) / dt
+                    ad = (vd - p[3]) / dt
+                    states[vid] = [s, d, vs, vd, a, max(-5.0, min(5.0, ad))]
         else:
             for vid in sim.vehicle.getIDList():
                 if vid not in bodies:
