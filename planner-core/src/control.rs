@@ -277,6 +277,10 @@ pub struct SafeGap {
     pub fade: f32,
     /// Gap kept beyond the stopping distances, m.
     pub margin: f32,
+    /// The vehicle ahead brakes from the acceleration its prediction has at the step, as
+    /// the check's does from its present one (`control.gap_leader_acceleration`, C22);
+    /// false: from none (the form before).
+    pub leader_accel: bool,
 }
 
 impl SafeGap {
@@ -297,11 +301,32 @@ impl SafeGap {
         }
     }
 
-    /// The gap the host at speed `v` needs behind a vehicle at speed `v_other`, and its
-    /// derivative in `v`.
-    pub fn needed(&self, v: f32, v_other: f32) -> (f32, f32) {
+    /// Distance to stop from speed `v` and acceleration `a0`, braking toward `-decel` at
+    /// `jerk` and holding it: the check's law for a vehicle ahead (C20). From `a0 = 0` it
+    /// is [`Self::stopping`] without the delay.
+    pub fn stopping_from(v: f32, a0: f32, (jerk, decel): (f32, f32)) -> f32 {
+        let v = v.max(0.0);
+        let a0 = a0.max(-decel);
+        let t1 = ((a0 + decel) / jerk).max(0.0);
+        // The ramp stops the car if v reaches 0 before t1.
+        let t_stop = (a0 + libm::sqrtf((a0 * a0 + 2.0 * jerk * v).max(0.0))) / jerk;
+        let s_at = |t: f32| v * t + 0.5 * a0 * t * t - jerk * t * t * t / 6.0;
+        if t_stop <= t1 {
+            return s_at(t_stop);
+        }
+        let v1 = v + a0 * t1 - 0.5 * jerk * t1 * t1;
+        s_at(t1) + v1 * v1 / (2.0 * decel)
+    }
+
+    /// The gap the host at speed `v` needs behind a vehicle at speed `v_other` with
+    /// acceleration `a_other` (taken only with `leader_accel`), and its derivative in `v`.
+    pub fn needed(&self, v: f32, v_other: f32, a_other: f32) -> (f32, f32) {
         let (host, dhost) = Self::stopping(v, self.host, self.commit_s);
-        let (other, _) = Self::stopping(v_other, self.other, 0.0);
+        let other = if self.leader_accel {
+            Self::stopping_from(v_other, a_other, self.other)
+        } else {
+            Self::stopping(v_other, self.other, 0.0).0
+        };
         (host - other + self.margin, dhost)
     }
 
@@ -333,6 +358,10 @@ struct Other<'t> {
     both: (f32, f32),
     /// Its candidate's probability.
     p: f32,
+    /// Its acceleration along the road at this step (the track's speed difference to the
+    /// next step, to the previous one at the last), m/s^2; 0 when the safe gap does not
+    /// take it (C22).
+    a: f32,
 }
 
 /// `sign(x) max(0, |x| - extent)` and its derivative.
@@ -473,14 +502,27 @@ impl BestResponse<'_> {
             ..NeighbourRisk::default()
         };
         let kk = k.min(self.steps);
+        // The steps whose speeds give a neighbour's acceleration at `kk` (C22).
+        let leader_accel = self.safe_gap.is_some_and(|g| g.leader_accel) && self.steps > 0;
+        let (k0, k1) = if kk < self.steps {
+            (kk, kk + 1)
+        } else {
+            (kk.saturating_sub(1), kk)
+        };
         for &i in active.indices() {
             let Some(n) = self.neighbours.get(i as usize) else {
                 continue;
+            };
+            let a = if leader_accel {
+                (n.track[k1 * 4 + 2] - n.track[k0 * 4 + 2]) / self.dt
+            } else {
+                0.0
             };
             let o = Other {
                 t: &n.track[kk * 4..kk * 4 + 4],
                 both: (self.half.0 + n.half.0, self.half.1 + n.half.1),
                 p: n.p,
+                a,
             };
             if wc != 0.0 {
                 self.contact(x, &o, derivs, c);
@@ -530,7 +572,7 @@ impl BestResponse<'_> {
         if phi == 0.0 {
             return;
         }
-        let (need, dneed) = g.needed(x[VS], t[2]);
+        let (need, dneed) = g.needed(x[VS], t[2], o.a);
         let viol = need - (t[0] - x[S] - both.0);
         if viol <= 0.0 {
             return;
@@ -1450,6 +1492,29 @@ mod tests {
                 "{v}"
             );
         }
+        // From an acceleration (the check's law for a vehicle ahead, C20): against a fine
+        // integration, braking already, accelerating, beyond the limit, stopped by the
+        // ramp; from none it is the stop without delay.
+        for (v, a0, jerk, decel) in [
+            (25.0f32, -6.0f32, 10.0f32, 8.0f32),
+            (25.0, 1.5, 10.0, 8.0),
+            (25.0, -9.0, 10.0, 8.0),
+            (1.0, -2.0, 10.0, 8.0),
+            (0.2, 1.0, 10.0, 8.0),
+            (30.0, 0.0, 10.0, 8.0),
+        ] {
+            let d = SafeGap::stopping_from(v, a0, (jerk, decel));
+            let (mut s, mut vv, h) = (0.0f64, v as f64, 1e-5f64);
+            let mut a = (a0 as f64).max(-(decel as f64));
+            while vv > 0.0 {
+                s += vv * h;
+                vv += a * h;
+                a = (a - jerk as f64 * h).max(-(decel as f64));
+            }
+            assert!((d as f64 - s).abs() < 0.05, "v {v}, a0 {a0}: {d} vs {s}");
+        }
+        let (d0, _) = SafeGap::stopping(30.0, (10.0, 8.0), 0.0);
+        assert!((SafeGap::stopping_from(30.0, 0.0, (10.0, 8.0)) - d0).abs() < 1e-3);
         // With the term on, the adjoint gradient still matches finite differences.
         let phi = smooth_phi();
         let mut store = [0.0f32; crate::fields::TABLE_LEN];
@@ -1469,6 +1534,7 @@ mod tests {
             other: (10.0, 8.0),
             fade: 0.6,
             margin: 1.0,
+            leader_accel: true,
         });
         let x0 = [0.0, 0.5, 22.0, 0.1, 0.2, 0.0];
         let mut x = [[0.0f32; 6]; HORIZON + 1];

@@ -86,6 +86,7 @@ impl Derived {
                 ),
                 fade: 2.0 * config.safety.lateral_margin_m.max(0.05),
                 margin: 1.0,
+                leader_accel: config.control.gap_leader_acceleration,
             }),
         }
     }

@@ -520,6 +520,11 @@ serde_struct! {
         /// The lane last left is not taken again for this long after the change, s.
         /// Range: [0, 60].
         pub lane_reversal_cooldown_s: f32,
+        /// The safe gap of C22 lets the vehicle ahead brake from the acceleration its
+        /// prediction has at each step, as the check (C20) does from its present one: a
+        /// leader already braking stops shorter than one that first has to ramp its
+        /// braking up. false is the form before (every leader ramps up from none).
+        pub gap_leader_acceleration: bool,
     }
 }
 
@@ -541,6 +546,7 @@ impl Default for ControlConfig {
             lane_switch_fraction: 0.1,
             lane_switch_persistence_s: 0.3,
             lane_reversal_cooldown_s: 10.0,
+            gap_leader_acceleration: true,
         }
     }
 }
