@@ -1543,4 +1543,69 @@ mod tests {
         assert!(terms[term::GAP] > 0.0, "the gap is short: {terms:?}");
         assert_gradient_matches_from(&p, x0);
     }
+
+    #[test]
+    fn the_safe_gap_takes_a_leader_braking_already() {
+        // A leader 60 m ahead at 25 m/s braking at 6 m/s^2 (its predicted speeds fall by
+        // 0.6 m/s a step): it stops about 9 m shorter than one that first ramps its
+        // braking up, and the host's missing gap grows by that (C22).
+        let phi = smooth_phi();
+        let mut store = [0.0f32; crate::fields::TABLE_LEN];
+        let table = ResponseTable::tabulate(&mut store, 8.0, 1.0, 8.0, 2.4096, 0.8421).unwrap();
+        let track: [f32; 4 * (HORIZON + 1)] = core::array::from_fn(|i| {
+            let t = 0.1 * (i / 4) as f32;
+            let v = (25.0 - 6.0 * t).max(0.0);
+            let tv = t.min(25.0 / 6.0);
+            match i % 4 {
+                0 => 60.0 + 25.0 * tv - 3.0 * tv * tv,
+                1 => 0.0,
+                2 => v,
+                _ => 0.0,
+            }
+        });
+        let mut windows = [[0.0f32; 4]; WINDOWS];
+        let neighbours = [neighbour(&track, &table, &mut windows)];
+        let mut p = problem(&phi, &neighbours, &table);
+        p.weights.contact = 0.0;
+        p.weights.risk = 0.0;
+        p.weights.social = 0.0;
+        let gap = |leader_accel: bool| {
+            let mut q = p;
+            q.safe_gap = Some(SafeGap {
+                weight: 1.0,
+                commit_s: 0.3,
+                host: (3.0, 6.0),
+                other: (10.0, 8.0),
+                fade: 0.6,
+                margin: 1.0,
+                leader_accel,
+            });
+            let mut x = [[0.0f32; 6]; HORIZON + 1];
+            q.evaluate(
+                &[0.0, 0.0, 25.0, 0.0, 0.0, 0.0],
+                &[[0.0; 2]; HORIZON],
+                &mut x,
+            )[term::GAP]
+        };
+        let (with, without) = (gap(true), gap(false));
+        assert!(
+            without > 0.0 && with > 1.03 * without,
+            "with {with}, without {without}"
+        );
+        // The needed gap itself, at the first step.
+        let g = p.safe_gap.unwrap_or(SafeGap {
+            weight: 1.0,
+            commit_s: 0.3,
+            host: (3.0, 6.0),
+            other: (10.0, 8.0),
+            fade: 0.6,
+            margin: 1.0,
+            leader_accel: true,
+        });
+        let mut off = g;
+        off.leader_accel = false;
+        let more = g.needed(25.0, 25.0, -6.0).0 - off.needed(25.0, 25.0, -6.0).0;
+        // 48.85 m from a fresh ramp (0.8 s to 8 m/s^2), 39.68 m from 6 m/s^2 (0.2 s).
+        assert!((more - 9.17).abs() < 0.05, "{more}");
+    }
 }
