@@ -523,7 +523,10 @@ serde_struct! {
         /// The safe gap of C22 lets the vehicle ahead brake from the acceleration its
         /// prediction has at each step, as the check (C20) does from its present one: a
         /// leader already braking stops shorter than one that first has to ramp its
-        /// braking up. false is the form before (every leader ramps up from none).
+        /// braking up. false (the default) is the form before: every leader ramps up
+        /// from none. Not the default: over 200 seeds it halved the time below RSS's
+        /// distance behind a braking leader but had two host-caused side contacts in
+        /// dense traffic (docs/model.md C22).
         pub gap_leader_acceleration: bool,
     }
 }
@@ -546,7 +549,7 @@ impl Default for ControlConfig {
             lane_switch_fraction: 0.1,
             lane_switch_persistence_s: 0.3,
             lane_reversal_cooldown_s: 10.0,
-            gap_leader_acceleration: true,
+            gap_leader_acceleration: false,
         }
     }
 }
