@@ -616,6 +616,9 @@ struct Occupancy {
     cuts_in: bool,
     half_l: f32,
     half_w: f32,
+    /// With `safety.merge_responsibility`: it is behind the host in another lane, whose
+    /// band `(lo, hi)` the host's body must enter before it responds (C20).
+    waits_in: Option<(f32, f32)>,
 }
 
 /// Distance travelled from speed `v0` and acceleration `a0` braking toward `-decel` at
@@ -645,8 +648,13 @@ fn braking_distance(v0: f32, a0: f32, jerk: f32, decel: f32, t: f32) -> f32 {
 /// Distance travelled by a follower responding as RSS assumes: up to `accel` for
 /// `response` seconds (not above `v_max`), then braking at `decel` until standing.
 fn responding_distance(v0: f32, c: &SafetyConfig, v_max: f32, t: f32) -> f32 {
+    responding_after(v0, c, v_max, t, c.other_response_s)
+}
+
+/// [`responding_distance`] with the response taking `response` seconds (from now).
+fn responding_after(v0: f32, c: &SafetyConfig, v_max: f32, t: f32, response: f32) -> f32 {
     let v0 = v0.max(0.0);
-    let tr = c.other_response_s.min(t);
+    let tr = response.min(t);
     let t_acc = if c.other_max_accel > 0.0 {
         ((v_max - v0) / c.other_max_accel).clamp(0.0, tr)
     } else {
@@ -654,19 +662,28 @@ fn responding_distance(v0: f32, c: &SafetyConfig, v_max: f32, t: f32) -> f32 {
     };
     let v1 = v0 + c.other_max_accel * t_acc;
     let mut s = v0 * t_acc + 0.5 * c.other_max_accel * t_acc * t_acc + v1 * (tr - t_acc);
-    if t > c.other_response_s {
-        let tb = (t - c.other_response_s).min(v1 / c.other_min_decel);
+    if t > response {
+        let tb = (t - response).min(v1 / c.other_min_decel);
         s += v1 * tb - 0.5 * c.other_min_decel * tb * tb;
     }
     s
 }
 
 impl Occupancy {
-    /// Its possible box at time `t`: `(s_lo, s_hi, d_lo, d_hi)` of the body.
-    fn at(&self, t: f32, c: &SafetyConfig, v_max: f32) -> (f32, f32, f32, f32) {
+    /// Its possible box at time `t`: `(s_lo, s_hi, d_lo, d_hi)` of the body; `entered`:
+    /// when the host's body first entered its lane's band (infinite: not yet), for a
+    /// follower that waits for it (`waits_in`).
+    fn at(&self, t: f32, c: &SafetyConfig, v_max: f32, entered: f32) -> (f32, f32, f32, f32) {
         let s_lo =
             self.s + braking_distance(self.vs, self.a0, c.other_decel_jerk, c.other_max_decel, t);
-        let s_hi = self.s + responding_distance(self.vs, c, v_max, t);
+        let s_hi = if self.waits_in.is_some() {
+            // The merging vehicle's responsibility (RSS): the follower's response time
+            // starts when the host is in its lane; until then it may accelerate.
+            let response = entered.min(t) + c.other_response_s;
+            self.s + responding_after(self.vs, c, v_max, t, response)
+        } else {
+            self.s + responding_distance(self.vs, c, v_max, t)
+        };
         let reach = self.d + self.vd * t;
         let d = if self.vd >= 0.0 {
             reach.min(self.d_end)
@@ -711,7 +728,14 @@ fn occupancies(
                 !same_lane && lane == host_lane,
             )
         };
+        let waits_in =
+            (config.safety.merge_responsibility && !same_lane && x[S] < host[S]).then(|| {
+                let c = config.road.lane_center(config.road.lane_of(x[D]));
+                let w = 0.5 * config.road.lane_width;
+                (c - w, c + w)
+            });
         let _ = out.push(Occupancy {
+            waits_in,
             id: a.id,
             s: x[S],
             d: x[D],
@@ -744,6 +768,8 @@ fn first_conflict(
     let v_max = config.dynamics.v_max;
     let mut x = t.states[0];
     let keeps_lane = config.road.lane_of(x[D]) == config.road.lane_of(lane_d);
+    // When the host's body first entered each waiting follower's lane (C20).
+    let mut entered = [f32::INFINITY; crate::MAX_VEHICLES];
     for k in 0..MAX_CHECK_STEPS {
         if k <= steps {
             x = t.states[k];
@@ -762,8 +788,16 @@ fn first_conflict(
         let time = k as f32 * dt;
         let (hs, hd) = body.half_extents(&x);
         let (hs, hd) = (hs + margin, hd + margin);
-        for o in others {
-            let (s_lo, s_hi, d_lo, d_hi) = o.at(time, c, v_max);
+        for (j, o) in others.iter().enumerate() {
+            if let (Some((lo, hi)), Some(e)) = (o.waits_in, entered.get_mut(j))
+                && e.is_infinite()
+                && x[D] + hd > lo
+                && x[D] - hd < hi
+            {
+                *e = time;
+            }
+            let e = entered.get(j).copied().unwrap_or(0.0);
+            let (s_lo, s_hi, d_lo, d_hi) = o.at(time, c, v_max, e);
             if x[S] + hs > s_lo && x[S] - hs < s_hi && x[D] + hd > d_lo && x[D] - hd < d_hi {
                 return Some(Conflict {
                     vehicle: o.id,
@@ -1123,6 +1157,48 @@ mod tests {
             (car - truck - 0.375).abs() <= 0.015,
             "bounded from d = {car} (1.8 m) and {truck} (2.55 m)"
         );
+    }
+
+    #[test]
+    fn a_lane_change_beside_a_car_that_has_not_seen_it_is_not_verified() {
+        // C20, `safety.merge_responsibility`: the host at 22 m/s already moving toward the
+        // left lane (0.6 m/s) while braking at 2 m/s^2, as in `dense64` seed 153; a car
+        // there 3 m behind it centre to centre (beside it) at 18 m/s. The plan completes
+        // the change braking. Taking that car to respond from now (the form before), it
+        // falls back and the plan's fail-safe passes; taking it to respond only once the
+        // host is in its lane (it may accelerate until then), it does not, and what is
+        // published is not that plan.
+        let report = |merge: bool| {
+            let mut config = PlannerConfig::default();
+            config.safety.merge_responsibility = merge;
+            let derived = Derived::of(&config);
+            let mut st = crate::paper::lane_change();
+            st.count = 2;
+            st.vehicles[0].state = [200.0, 0.2, 22.0, 0.6, -2.0, 0.5];
+            st.vehicles[1].state = [197.0, 3.75, 18.0, 0.0, 0.0, 0.0];
+            st.vehicles[1].length = 0.0;
+            st.vehicles[1].width = 0.0;
+            let scene = crate::scene::validate(SimTime(0), &st, &config).unwrap();
+            let mut out = Trajectory::ZERO;
+            let steps = derived.horizon.steps;
+            out.steps = steps as u32;
+            out.dt = derived.horizon.dt;
+            out.states[0] = scene.agents[0].state;
+            for k in 0..steps {
+                let x = out.states[k];
+                let jd = (2.0 * (3.75 - x[D]) - 3.0 * x[VD] - 2.5 * x[AD]).clamp(-1.0, 1.0);
+                let hold = if k < 10 { 2.0 * (-2.0 - x[AS]) } else { 0.0 };
+                let js = ((-2.0 * x[AS]).clamp(-3.0, 3.0) + hold).clamp(-3.0, 3.0);
+                out.controls[k] = [js, jd];
+                out.states[k + 1] = dynamics::step_held(&x, &out.controls[k], out.dt);
+            }
+            Safety::new().apply(&scene, (&config, &derived), &mut out)
+        };
+        let before = report(false);
+        assert_eq!(before.verdict, SafetyVerdict::Verified, "{before:?}");
+        let now = report(true);
+        assert_ne!(now.verdict, SafetyVerdict::Verified, "{now:?}");
+        assert_eq!(now.plan_conflict.map(|c| c.vehicle), Some(1), "{now:?}");
     }
 
     fn cand(lane: usize, step: usize, host_fault: bool) -> Candidate {

@@ -728,6 +728,13 @@ serde_struct! {
         /// its rear corner went 0.02 m beyond the edge (0.3 m past the margin the check
         /// kept; seeds 27 and 35).
         pub heading_along_stop: bool,
+        /// RSS's responsibility of the merging vehicle in C20: a vehicle behind the host
+        /// in another lane is taken to respond (`other_response_s`, then braking at
+        /// `other_min_decel`) only once the host's body is in its lane, and may accelerate
+        /// at up to `other_max_accel` until then, so that the host does not begin a lane
+        /// change beside a car that has not yet seen it. false (the default) is the form
+        /// before: it responds from now, wherever the host is.
+        pub merge_responsibility: bool,
     }
 }
 
@@ -754,6 +761,7 @@ impl Default for SafetyConfig {
             heading_slack_mps: 0.05,
             emergency_hold_brake: true,
             heading_along_stop: true,
+            merge_responsibility: false,
         }
     }
 }
