@@ -1527,21 +1527,27 @@ mod tests {
         p.weights.contact = 0.0;
         p.weights.risk = 0.0;
         p.weights.social = 0.0;
-        p.safe_gap = Some(SafeGap {
-            weight: 0.05,
-            commit_s: 0.3,
-            host: (3.0, 6.0),
-            other: (10.0, 8.0),
-            fade: 0.6,
-            margin: 1.0,
-            leader_accel: true,
-        });
+        p.safe_gap = Some(test_gap(0.05, true));
         let x0 = [0.0, 0.5, 22.0, 0.1, 0.2, 0.0];
         let mut x = [[0.0f32; 6]; HORIZON + 1];
         let u = [[0.0f32; 2]; HORIZON];
         let terms = p.evaluate(&x0, &u, &mut x);
         assert!(terms[term::GAP] > 0.0, "the gap is short: {terms:?}");
         assert_gradient_matches_from(&p, x0);
+    }
+
+    /// The safe gap with the defaults' parameters (C22), weight and leader acceleration
+    /// as given.
+    fn test_gap(weight: f32, leader_accel: bool) -> SafeGap {
+        SafeGap {
+            weight,
+            commit_s: 0.3,
+            host: (3.0, 6.0),
+            other: (10.0, 8.0),
+            fade: 0.6,
+            margin: 1.0,
+            leader_accel,
+        }
     }
 
     #[test]
@@ -1571,15 +1577,7 @@ mod tests {
         p.weights.social = 0.0;
         let gap = |leader_accel: bool| {
             let mut q = p;
-            q.safe_gap = Some(SafeGap {
-                weight: 1.0,
-                commit_s: 0.3,
-                host: (3.0, 6.0),
-                other: (10.0, 8.0),
-                fade: 0.6,
-                margin: 1.0,
-                leader_accel,
-            });
+            q.safe_gap = Some(test_gap(1.0, leader_accel));
             let mut x = [[0.0f32; 6]; HORIZON + 1];
             q.evaluate(
                 &[0.0, 0.0, 25.0, 0.0, 0.0, 0.0],
@@ -1593,17 +1591,7 @@ mod tests {
             "with {with}, without {without}"
         );
         // The needed gap itself, at the first step.
-        let g = p.safe_gap.unwrap_or(SafeGap {
-            weight: 1.0,
-            commit_s: 0.3,
-            host: (3.0, 6.0),
-            other: (10.0, 8.0),
-            fade: 0.6,
-            margin: 1.0,
-            leader_accel: true,
-        });
-        let mut off = g;
-        off.leader_accel = false;
+        let (g, off) = (test_gap(1.0, true), test_gap(1.0, false));
         let more = g.needed(25.0, 25.0, -6.0).0 - off.needed(25.0, 25.0, -6.0).0;
         // 48.85 m from a fresh ramp (0.8 s to 8 m/s^2), 39.68 m from 6 m/s^2 (0.2 s).
         assert!((more - 9.17).abs() < 0.05, "{more}");

@@ -1138,15 +1138,7 @@ mod tests {
                     st.vehicles[0].state = [200.0, d0, 22.0, 0.5, 0.0, 0.0];
                     st.vehicles[0].width = width;
                     let scene = crate::scene::validate(SimTime(0), &st, &config).unwrap();
-                    let mut out = Trajectory::ZERO;
-                    let steps = derived.horizon.steps;
-                    out.steps = steps as u32;
-                    out.dt = derived.horizon.dt;
-                    out.states[0] = scene.agents[0].state;
-                    for k in 0..steps {
-                        out.states[k + 1] =
-                            dynamics::step_held(&out.states[k], &[0.0, 0.0], out.dt);
-                    }
+                    let mut out = rolled_out(&scene, &derived, |_| [0.0, 0.0]);
                     let report = Safety::new().apply(&scene, (&config, &derived), &mut out);
                     report.road_clamped_steps > 0
                 })
@@ -1179,19 +1171,20 @@ mod tests {
             st.vehicles[1].length = 0.0;
             st.vehicles[1].width = 0.0;
             let scene = crate::scene::validate(SimTime(0), &st, &config).unwrap();
-            let mut out = Trajectory::ZERO;
-            let steps = derived.horizon.steps;
-            out.steps = steps as u32;
-            out.dt = derived.horizon.dt;
-            out.states[0] = scene.agents[0].state;
-            for k in 0..steps {
-                let x = out.states[k];
+            // Toward the left lane's centre; braking held at 2 m/s^2 down to 20 m/s, then
+            // released.
+            let mut out = rolled_out(&scene, &derived, |x| {
                 let jd = (2.0 * (3.75 - x[D]) - 3.0 * x[VD] - 2.5 * x[AD]).clamp(-1.0, 1.0);
-                let hold = if k < 10 { 2.0 * (-2.0 - x[AS]) } else { 0.0 };
-                let js = ((-2.0 * x[AS]).clamp(-3.0, 3.0) + hold).clamp(-3.0, 3.0);
-                out.controls[k] = [js, jd];
-                out.states[k + 1] = dynamics::step_held(&x, &out.controls[k], out.dt);
-            }
+                let hold = if x[VS] > 20.0 {
+                    2.0 * (-2.0 - x[AS])
+                } else {
+                    0.0
+                };
+                [
+                    ((-2.0 * x[AS]).clamp(-3.0, 3.0) + hold).clamp(-3.0, 3.0),
+                    jd,
+                ]
+            });
             Safety::new().apply(&scene, (&config, &derived), &mut out)
         };
         let before = report(false);
@@ -1199,6 +1192,25 @@ mod tests {
         let now = report(true);
         assert_ne!(now.verdict, SafetyVerdict::Verified, "{now:?}");
         assert_eq!(now.plan_conflict.map(|c| c.vehicle), Some(1), "{now:?}");
+    }
+
+    /// The host's trajectory over the horizon from its state in `scene` under the
+    /// feedback law `law` (state -> jerks).
+    fn rolled_out(
+        scene: &Scene,
+        derived: &Derived,
+        law: impl Fn(&State) -> [f32; 2],
+    ) -> Trajectory {
+        let mut out = Trajectory::ZERO;
+        let steps = derived.horizon.steps;
+        out.steps = steps as u32;
+        out.dt = derived.horizon.dt;
+        out.states[0] = scene.agents[0].state;
+        for k in 0..steps {
+            out.controls[k] = law(&out.states[k]);
+            out.states[k + 1] = dynamics::step_held(&out.states[k], &out.controls[k], out.dt);
+        }
+        out
     }
 
     fn cand(lane: usize, step: usize, host_fault: bool) -> Candidate {
