@@ -305,17 +305,7 @@ impl SafeGap {
     /// `jerk` and holding it: the check's law for a vehicle ahead (C20). From `a0 = 0` it
     /// is [`Self::stopping`] without the delay.
     pub fn stopping_from(v: f32, a0: f32, (jerk, decel): (f32, f32)) -> f32 {
-        let v = v.max(0.0);
-        let a0 = a0.max(-decel);
-        let t1 = ((a0 + decel) / jerk).max(0.0);
-        // The ramp stops the car if v reaches 0 before t1.
-        let t_stop = (a0 + libm::sqrtf((a0 * a0 + 2.0 * jerk * v).max(0.0))) / jerk;
-        let s_at = |t: f32| v * t + 0.5 * a0 * t * t - jerk * t * t * t / 6.0;
-        if t_stop <= t1 {
-            return s_at(t_stop);
-        }
-        let v1 = v + a0 * t1 - 0.5 * jerk * t1 * t1;
-        s_at(t1) + v1 * v1 / (2.0 * decel)
+        crate::safety::braking_distance(v, a0, jerk, decel, f32::INFINITY)
     }
 
     /// The gap the host at speed `v` needs behind a vehicle at speed `v_other` with

@@ -623,7 +623,7 @@ struct Occupancy {
 
 /// Distance travelled from speed `v0` and acceleration `a0` braking toward `-decel` at
 /// jerk `jerk` (then holding it) until standing, after `t` seconds.
-fn braking_distance(v0: f32, a0: f32, jerk: f32, decel: f32, t: f32) -> f32 {
+pub(crate) fn braking_distance(v0: f32, a0: f32, jerk: f32, decel: f32, t: f32) -> f32 {
     let v0 = v0.max(0.0);
     let a0 = a0.clamp(-decel, decel.max(a0));
     // Ramp from a0 to -decel.

@@ -391,17 +391,14 @@ def _loop_steps(ep: Episode, sim, frenet: Frenet, planner, log) -> dict:
             rows.append((k, st, ids[v], "traffic", "sumo", ("", ""), vl, bodies[v]))
         if k == steps:
             break
+        t_now = time.perf_counter()
+        spent["record"], t_mark = t_now - t_mark, t_now
         if not ep.baseline:
             x, y = frenet.to_xy(new[0], new[1], bodies[EGO][0])
             angle = 90.0 - math.degrees(math.atan2(new[3], max(new[2], 0.1)))
-            t_now = time.perf_counter()
-            spent["record"], t_mark = t_now - t_mark, t_now
             sim.vehicle.moveToXY(EGO, "road", -1, x, y, angle=angle, keepRoute=2)
             sim.vehicle.setSpeed(EGO, max(0.0, new[2]))
             ego = new
-        else:
-            t_now = time.perf_counter()
-            spent["record"], t_mark = t_now - t_mark, t_now
         prev = states
         t_sim = time.perf_counter()
         spent["move"] = t_sim - t_mark
